@@ -1,0 +1,150 @@
+"""``EnvConfig``: every option of the navigation env, its default and where the default comes from.
+
+Sources: [P] the paper (Table 1, Sec. 3-4), [T] the TurtleBot3 Burger / LDS-01 data sheets,
+[D] ../shared/DESIGN.md, [O] our choice (documented here). All fields are static (hashable): the
+env compiles once per config; one compiled step serves every scene of its pool.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional
+
+from envs import observation, reward, scenarios
+
+OUTCOMES = ("running", "success", "collision_static", "collision_moving", "timeout", "stagnation")
+"""Episode outcome codes, ``info["outcome"]`` indexes this tuple (0 while the episode runs)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    scenario: str = "a"
+    """[P] 'a'-'f' (Figure 4), 'random' (procedural pool), or several joined by commas, e.g. 'b,c':
+    each episode draws one scene of the pool uniformly."""
+    observation: str = "raw"
+    """[P] 'raw' (sparse ranges, Table 1) or 'biom' (region statistics, Sec. 3.2)."""
+    regions: str = "auto"
+    """[P] BIOM region layout: 'static' (Fig. 3a), 'dynamic' (Fig. 3b), or 'auto' [O]: dynamic when
+    any scene of the pool has movers, as the paper picks the layout per scenario."""
+    region_edges: Optional[tuple] = None
+    """[O] explicit BIOM regions ((lo, hi) degrees, ...) instead of ``regions``."""
+    history: int = 1
+    """[O] scans stacked in the observation (1 = the paper)."""
+    obs_beams: Optional[int] = None
+    """[P] sparse beams the policy sees; None: 41 for raw (a 45-d state, Table 1), 60 for BIOM [O]."""
+    reward: str = "plain"
+    """[P] 'plain' (Eq. 13-16), 'ibrm' (plus Eq. 17-18) or 'potential' [O]; see envs.reward."""
+    stagnation: Optional[bool] = None
+    """[P] apply the IBRM stagnation rule; None: only for reward='ibrm'."""
+    goal_reward: float = 8.0  # [P] Table 1
+    collision_reward: float = -4.0  # [P] Table 1
+    stuck_reward: float = -2.0  # [P] Table 1
+    heading_weight: float = 0.1  # [P] Eq. 13
+    heading_offset: float = 0.0
+    """[O] subtracted from R_a = pi - |heading|; pi makes the heading term never positive (the
+    correction of the creeping optimum, envs.reward)."""
+    no_progress_reward: float = -0.5  # [P] Eq. 15
+    eps_p: float = 0.1  # [P] Table 1
+    eps_a: float = 0.1  # [P] Table 1
+    eps_p_unit: str = "step"
+    """[O] 'step' (eps_p in metres per step, the paper's text) or 'second' (m/s)."""
+    stagnation_steps: int = 4  # [P] Table 1, N
+    n_beams: int = 360  # [T] LDS-01
+    fov: float = 2 * math.pi  # [T] LDS-01, radians
+    range_min: float = 0.12  # [T] LDS-01, m
+    range_max: float = 3.5  # [T][P] m
+    lidar_noise: float = 0.0  # [D] Gaussian sigma (m); 0.01 is the LDS-01's accuracy
+    dt: float = 0.2  # [D] control period, s (the LDS-01's 5 Hz scan)
+    time_limit: float = 100.0  # [D] s per episode (500 steps at dt = 0.2)
+    goal_radius: float = 0.2  # [D] m
+    start_clearance: float = 0.35  # [D] m from walls and statics, for starts and goals
+    mover_clearance: float = 0.6  # [D] m from mover surfaces at t = 0
+    min_goal_distance: float = 2.0  # [D] m
+    fixed_start: bool = False  # [P] one start per scene (envs.scenarios)
+    random_phase: bool = True  # [D] draw mover phases per episode; False: the scripted phases
+    collision: str = "geometric"
+    """[D] 'geometric' (robot disc vs shapes) or 'lidar' (min sparse beam < collision_range; this
+    mode casts the scan twice when an episode ends, so it is slower)."""
+    collision_range: float = 0.13  # [D] m, for collision='lidar'
+    robot_radius: float = 0.105  # [T] m
+    v_max: float = 0.22  # [T] m/s
+    w_max: float = 2.84  # [T] rad/s
+    wheel_coupling: bool = False  # [D] |v| + 0.08 |w| <= v_max
+    accel_limits: Optional[tuple] = None  # [O] (m/s^2, rad/s^2), e.g. (0.5, 3.2); None: none
+    latency: bool = False  # [D] execute the previous step's action
+    motor_noise: float = 0.0  # [O] relative sigma of (v, w)
+    random_circles: int = 3  # [O] static circles of a 'random' layout
+    random_boxes: int = 3  # [O] static boxes of a 'random' layout
+    random_movers: int = 2  # [O] movers of a 'random' layout
+    random_layouts: int = 32  # [O] size of the 'random' pool
+    layout_seed: int = 0  # [O] NumPy seed of the 'random' pool
+    episode_pairs: int = 1024  # [O] (start, goal) pairs per scene drawn at make time
+    pair_seed: int = 0  # [O] NumPy seed of the pairs
+    slots: Optional[tuple] = None
+    """[O] (circles, boxes, movers, segments) padding; None: the least the pool needs. Equal
+    slots let differently made envs share one compiled step."""
+
+    def __post_init__(self):
+        for name in self.scenario_names:
+            if name not in scenarios.NAMES + ("random",):
+                raise ValueError(f"scenario {name!r} is unknown; allowed: "
+                                 f"{', '.join(scenarios.NAMES)}, random, or several joined by ','")
+        _choice("observation", self.observation, observation.MODES)
+        _choice("regions", self.regions, ("auto", "static", "dynamic"))
+        _choice("reward", self.reward, reward.MODES)
+        _choice("eps_p_unit", self.eps_p_unit, ("step", "second"))
+        _choice("collision", self.collision, ("geometric", "lidar"))
+        for name in ("n_beams", "history", "stagnation_steps", "episode_pairs", "random_layouts"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)} must be >= 1")
+        for name in ("dt", "time_limit", "goal_radius", "range_max", "robot_radius", "v_max",
+                     "w_max", "fov"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
+        for name in ("lidar_noise", "motor_noise", "range_min", "start_clearance",
+                     "mover_clearance", "min_goal_distance", "random_circles", "random_boxes",
+                     "random_movers"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} = {getattr(self, name)} must be >= 0")
+        if self.fov > 2 * math.pi + 1e-9:
+            raise ValueError(f"fov = {self.fov} must be <= 2 pi")
+        if not self.range_min < self.range_max:
+            raise ValueError(f"range_min = {self.range_min} must be < range_max = {self.range_max}")
+        if not 1 <= self.sparse_beams <= self.n_beams:
+            raise ValueError(f"obs_beams = {self.sparse_beams} must be in [1, n_beams = {self.n_beams}]")
+        if self.start_clearance < self.robot_radius:
+            raise ValueError(f"start_clearance = {self.start_clearance} must be >= robot_radius "
+                             f"= {self.robot_radius}: starts inside obstacles")
+        if self.accel_limits is not None and (len(self.accel_limits) != 2 or min(self.accel_limits) <= 0):
+            raise ValueError(f"accel_limits = {self.accel_limits} must be two positive numbers or None")
+        if self.slots is not None and (len(self.slots) != 4 or min(self.slots) < 1):
+            raise ValueError(f"slots = {self.slots} must be four positive integers or None")
+
+    @property
+    def scenario_names(self) -> tuple[str, ...]:
+        return tuple(s.strip() for s in self.scenario.split(","))
+
+    @property
+    def sparse_beams(self) -> int:
+        return self.obs_beams if self.obs_beams is not None else observation.DEFAULT_BEAMS[self.observation]
+
+    @property
+    def max_steps(self) -> int:
+        return int(round(self.time_limit / self.dt))
+
+    @property
+    def uses_stagnation(self) -> bool:
+        return self.reward == "ibrm" if self.stagnation is None else self.stagnation
+
+    def reward_params(self) -> reward.RewardParams:
+        return reward.RewardParams(
+            mode=self.reward, goal=self.goal_reward, collision=self.collision_reward,
+            stuck=self.stuck_reward, heading_weight=self.heading_weight,
+            heading_offset=self.heading_offset, no_progress=self.no_progress_reward,
+            eps_p=self.eps_p, eps_a=self.eps_a, eps_p_unit=self.eps_p_unit,
+            stagnation_steps=self.stagnation_steps)
+
+
+def _choice(name: str, value: str, allowed: tuple) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} {value!r} is unknown; allowed: {', '.join(allowed)}")

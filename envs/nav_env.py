@@ -1,0 +1,293 @@
+"""``NavEnv``: the brax ``Env`` face over the pure simulator, with a cheap auto-reset and telemetry.
+
+``step`` auto-resets: when an episode ends (goal, collision, stagnation or timeout) the returned
+state is already the first state of a NEW episode (new scene from the pool, new start and goal, new
+mover phases), ``done = 1`` marks the step, ``reward`` is the last step's reward, and ``info``
+keeps ``terminated`` and ``truncation`` (timeout) apart with the finished episode's ``outcome``,
+``episode_return`` and ``episode_length``. The reset is a pool gather plus a few mover candidates
+(no while loop) and the scan is cast once per step, at the pose selected after the reset, so the
+returned ``obs`` after a timeout is the new episode's: learners must not bootstrap through that one
+transition (brax's SAC masks it the same way; ``lt_sac`` does).
+
+Under ``jax.vmap`` every env computes its reset candidate each step (``where`` selects it); that
+costs a gather and ``M x 8`` mover positions, far less than the scan.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+
+from envs import lidar, observation, reward, robot
+from envs.config import OUTCOMES, EnvConfig
+from envs.scene import Movers, Scene, Slots, build_scene, mover_clearance, mover_positions, \
+    slots_of, stack_scenes, static_clearance
+from envs.scenarios import episode_pairs, load_specs, random_specs
+
+PHASE_CANDIDATES = 8
+PHASE_TABLE = 256
+METRIC_KEYS = tuple(f"reward_{t}" for t in reward.TERMS) + ("distance", "stagnation_count")
+
+
+class SimState(NamedTuple):
+    """Everything the simulator carries between steps (one env; leading axes when batched)."""
+
+    pose: jnp.ndarray  # (3,) x m, y m, yaw rad
+    goal: jnp.ndarray  # (2,) m
+    vel: jnp.ndarray  # (2,) executed v m/s, w rad/s of the last period
+    pending: jnp.ndarray  # (2,) the action waiting one step (latency option)
+    scene_id: jnp.ndarray  # () int32, index of this episode's scene in ``NavEnv.scenes``
+    mover_offset: jnp.ndarray  # (M,) m, this episode's arc offsets
+    step: jnp.ndarray  # () int32, steps taken in this episode
+    distance: jnp.ndarray  # () m to the goal
+    stuck: jnp.ndarray  # () int32, consecutive invalid steps (IBRM)
+    episode_return: jnp.ndarray  # () return so far
+    history: jnp.ndarray  # (k, F) scan features, newest first
+    episode: jnp.ndarray  # () int32, episodes started in this env
+    key: jax.Array
+
+
+def _wrap_angle(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def _tree_where(cond, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(cond, x, y), a, b)
+
+
+class NavEnv(Env):
+    """Differential-drive LiDAR navigation in a 6 m arena; options are the fields of ``EnvConfig``."""
+
+    def __init__(self, scenario: str = "a", **options: Any):
+        self.config = cfg = EnvConfig(scenario=scenario, **options)
+        all_specs = load_specs()
+        specs = []
+        for name in cfg.scenario_names:
+            if name == "random":
+                specs += random_specs(cfg.random_layouts, cfg.random_circles, cfg.random_boxes,
+                                      cfg.random_movers, cfg.layout_seed, cfg.robot_radius,
+                                      cfg.start_clearance)
+            else:
+                specs.append(all_specs[name])
+        self.specs = specs
+        self.slots = Slots(*cfg.slots) if cfg.slots is not None else slots_of(specs)
+        scenes = [build_scene(s, self.slots) for s in specs]
+        self.pairs = jnp.asarray(np.stack([
+            episode_pairs(sc, cfg.episode_pairs, cfg.start_clearance, cfg.min_goal_distance,
+                          cfg.fixed_start, cfg.pair_seed + i) for i, sc in enumerate(scenes)]),
+            jnp.float32)
+        self.scenes = stack_scenes(scenes)
+        # Mover centres at PHASE_TABLE evenly spaced arc offsets: reset-time phase candidates.
+        arcs = jnp.arange(PHASE_TABLE) / PHASE_TABLE
+        self.phase_table = jax.vmap(lambda mv: jax.vmap(
+            lambda a: mover_positions(mv, a * mv.length, jnp.zeros(())), out_axes=1)(arcs))(self.scenes.movers)
+        self.has_movers = any(len(s["dynamic"]) for s in specs)
+
+        angles = lidar.beam_angles(cfg.n_beams, cfg.fov)
+        self.sparse = lidar.sparse_indices(cfg.n_beams, cfg.sparse_beams, cfg.fov)
+        self.angles = angles
+        self._full_dirs = (jnp.asarray(np.cos(angles), jnp.float32), jnp.asarray(np.sin(angles), jnp.float32))
+        self._sparse_dirs = tuple(d[self.sparse] for d in self._full_dirs)
+        layout = cfg.regions if cfg.regions != "auto" else ("dynamic" if self.has_movers else "static")
+        self.observer = observation.make_observer(cfg.observation, angles[self.sparse], layout,
+                                                  cfg.region_edges, cfg.history)
+        self.reward_params = cfg.reward_params()
+        self.diagonal = float(2 * np.sqrt(2) * self.scenes.half[0])
+
+    # ----------------------------------------------------------------------------------- brax API
+    @property
+    def observation_size(self) -> int:
+        return self.observer.size
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    @property
+    def backend(self) -> str:
+        return "jax"
+
+    def reset(self, rng: jax.Array) -> State:
+        key, k_episode = jax.random.split(rng)
+        sim, centres = self._new_episode(k_episode, key, jnp.zeros((), jnp.int32))
+        sim, obs = self._observe(sim, centres, jnp.ones((), bool), None)
+        zero = jnp.zeros((), jnp.float32)
+        return State(pipeline_state=sim, obs=obs, reward=zero, done=zero,
+                     metrics={k: zero for k in METRIC_KEYS}, info=self._info(zero, zero, 0, zero, 0))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg, sim = self.config, state.pipeline_state
+        scene = self.scene(sim)
+        key, k_episode = jax.random.split(sim.key)
+        k_motor, k_noise = jax.random.fold_in(k_episode, 1), jax.random.fold_in(k_episode, 2)
+        act = robot.sanitize_action(jnp.asarray(action, jnp.float32))
+        command, pending = (sim.pending, act) if cfg.latency else (act, sim.pending)
+        vel = robot.apply_actuators(robot.action_to_velocity(command, cfg.v_max, cfg.w_max),
+                                    sim.vel, k_motor, cfg.dt, cfg.v_max, cfg.wheel_coupling,
+                                    cfg.accel_limits, cfg.motor_noise)
+        pose = robot.integrate(sim.pose, vel, cfg.dt)
+        step = sim.step + 1
+        centres = mover_positions(scene.movers, sim.mover_offset, step * cfg.dt)
+        d_static = static_clearance(scene, pose[0], pose[1])
+        d_mover = mover_clearance(scene.movers, centres, pose[0], pose[1])
+        if cfg.collision == "geometric":
+            collided = jnp.minimum(d_static, d_mover) < cfg.robot_radius
+        else:
+            scan = lidar.cast_rays(scene, centres, pose, *self._sparse_dirs, cfg.range_min,
+                                   cfg.range_max)
+            collided = jnp.min(self._noisy(k_noise, scan)) < cfg.collision_range
+        by_mover = collided & (d_mover < d_static)
+
+        distance = jnp.linalg.norm(sim.goal - pose[:2])
+        reached = distance < cfg.goal_radius
+        heading = _wrap_angle(jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0]) - pose[2])
+        if cfg.uses_stagnation:
+            invalid = reward.invalid_step(jnp.sum(jnp.abs(pose[:2] - sim.pose[:2])), vel,
+                                          self.reward_params, cfg.dt)
+            stuck_count = reward.stagnation_counter(sim.stuck, invalid)
+        else:
+            stuck_count = jnp.zeros((), jnp.int32)
+        stuck = stuck_count >= self.reward_params.stagnation_steps
+        terms = reward.reward_terms(self.reward_params, sim.distance, distance, heading, reached,
+                                    collided, stuck)
+        rew = sum(terms.values())
+        terminated = collided | reached | stuck
+        truncated = (step >= cfg.max_steps) & ~terminated
+        done = terminated | truncated
+        outcome = jnp.select([collided & ~by_mover, collided, reached, stuck, truncated],
+                             [2, 3, 1, 5, 4], 0).astype(jnp.int32)
+
+        stepped = sim._replace(pose=pose, vel=vel, pending=pending, step=step, distance=distance,
+                               stuck=stuck_count, episode_return=sim.episode_return + rew, key=key)
+        fresh, fresh_centres = self._new_episode(k_episode, key, sim.episode + 1)
+        next_sim = _tree_where(done, fresh, stepped)
+        next_centres = jnp.where(done, fresh_centres, centres)
+        next_sim, obs = self._observe(next_sim, next_centres, done, k_noise)
+
+        f32 = jnp.float32
+        metrics = {f"reward_{k}": v for k, v in terms.items()}
+        metrics.update(distance=distance.astype(f32), stagnation_count=stuck_count.astype(f32))
+        info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
+                          stepped.episode_return.astype(f32), step)
+        return State(pipeline_state=next_sim, obs=obs, reward=rew.astype(f32),
+                     done=done.astype(f32), metrics=metrics, info=info)
+
+    def scene(self, sim: SimState) -> Scene:
+        """The ``Scene`` of ``sim``'s episode (an unbatched ``sim``)."""
+        return self.scene_at(sim.scene_id)
+
+    def scene_at(self, scene_id: jnp.ndarray) -> Scene:
+        """Scene ``scene_id`` of the pool (a constant when the pool holds one scene)."""
+        index = 0 if self.pairs.shape[0] == 1 else scene_id
+        return jax.tree_util.tree_map(lambda x: x[index], self.scenes)
+
+    # ----------------------------------------------------------------------------------- internals
+    @staticmethod
+    def _info(terminated, truncated, outcome, episode_return, episode_length) -> dict:
+        return {"terminated": terminated, "truncation": truncated,
+                "outcome": jnp.asarray(outcome, jnp.int32),
+                "episode_return": episode_return,
+                "episode_length": jnp.asarray(episode_length, jnp.int32)}
+
+    def _noisy(self, key, scan):
+        cfg = self.config
+        if cfg.lidar_noise == 0.0 or key is None:
+            return scan
+        return lidar.add_range_noise(key, scan, cfg.lidar_noise, cfg.range_min, cfg.range_max)
+
+    def _new_episode(self, key: jax.Array, sim_key: jax.Array, episode) -> tuple[SimState, jnp.ndarray]:
+        """The first state of an episode (scene, start, goal, mover phases) and the movers' centres."""
+        cfg = self.config
+        n_scenes, n_pairs = self.pairs.shape[:2]
+        n_movers = self.slots.movers
+        u = jax.random.uniform(key, (2 + n_movers,))  # one draw: scene, pair, mover phases
+        sid = jnp.minimum((u[0] * n_scenes).astype(jnp.int32), n_scenes - 1)
+        pid = jnp.minimum((u[1] * n_pairs).astype(jnp.int32), n_pairs - 1)
+        pair = self.pairs[sid, pid]
+        movers = self.scene_at(sid).movers
+        if cfg.random_phase:
+            offset, centres = _mover_phases(self.phase_table[sid], movers, u[2:], pair,
+                                            cfg.mover_clearance)
+        else:
+            offset = jnp.zeros_like(movers.s0)
+            centres = mover_positions(movers, offset, jnp.zeros(()))
+        start, goal = pair[:3], pair[3:]
+        k_hist = self.observer.history
+        sim = SimState(
+            pose=start, goal=goal, vel=jnp.zeros(2), pending=jnp.full(2, -1.0).at[1].set(0.0),
+            scene_id=sid, mover_offset=offset, step=jnp.zeros((), jnp.int32),
+            distance=jnp.linalg.norm(goal - start[:2]), stuck=jnp.zeros((), jnp.int32),
+            episode_return=jnp.zeros(()), history=jnp.zeros((k_hist, self.observer.scan_size)),
+            episode=jnp.asarray(episode, jnp.int32), key=sim_key)
+        return sim, centres
+
+    def _observe(self, sim: SimState, centres, fresh, noise_key) -> tuple[SimState, jnp.ndarray]:
+        """Cast the sparse scan at ``sim``'s pose and build the observation; ``fresh`` episodes fill
+        their whole scan history with this scan."""
+        cfg = self.config
+        scan = lidar.cast_rays(self.scene(sim), centres, sim.pose, *self._sparse_dirs, cfg.range_min,
+                               cfg.range_max)
+        feat = observation.scan_features(self.observer, self._noisy(noise_key, scan), cfg.range_max)
+        shifted = jnp.concatenate([feat[None], sim.history[:-1]], axis=0)
+        history = jnp.where(fresh, jnp.broadcast_to(feat, sim.history.shape), shifted)
+        heading = _wrap_angle(jnp.arctan2(sim.goal[1] - sim.pose[1], sim.goal[0] - sim.pose[0])
+                              - sim.pose[2])
+        obs = observation.assemble(history, heading, sim.distance, sim.vel, self.diagonal,
+                                   cfg.v_max, cfg.w_max)
+        return sim._replace(history=history), obs
+
+    # ----------------------------------------------------------------------------------- viewers
+    def telemetry(self, state: State) -> dict[str, jnp.ndarray]:
+        """What a viewer needs, the scan cast at full resolution: ``pose`` (3,), ``goal`` (2,),
+        ``ranges`` (n_beams,) m, ``angles`` (n_beams,) rad relative to the heading, ``circles``
+        (C, 3), ``boxes`` (B, 6), ``circle_active``, ``box_active``, ``movers`` (M, 3) x, y, r,
+        ``mover_active``, ``time`` s, ``step`` and ``episode``. A batched state gives leading axes."""
+        sim = state.pipeline_state
+        if sim.pose.ndim > 1:
+            return jax.vmap(lambda s: self.telemetry(state.replace(pipeline_state=s)))(sim)
+        cfg = self.config
+        scene = self.scene(sim)
+        t = sim.step * cfg.dt
+        centres = mover_positions(scene.movers, sim.mover_offset, t)
+        ranges = lidar.cast_rays(scene, centres, sim.pose, *self._full_dirs, cfg.range_min,
+                                 cfg.range_max)
+        return {"pose": sim.pose, "goal": sim.goal, "ranges": ranges,
+                "angles": jnp.asarray(self.angles, jnp.float32), "circles": scene.circles,
+                "boxes": scene.boxes, "circle_active": scene.circle_active,
+                "box_active": scene.box_active,
+                "movers": jnp.concatenate([centres, scene.movers.radius[:, None]], axis=1),
+                "mover_active": scene.movers.active, "time": t, "step": sim.step,
+                "scene_id": sim.scene_id,
+                "episode": sim.episode}
+
+
+def _mover_phases(table: jnp.ndarray, movers: Movers, u: jnp.ndarray, pair: jnp.ndarray,
+                  clearance: float):
+    """Per-mover arc offsets keeping every mover ``clearance`` from start and goal at t = 0 when
+    possible. ``table`` (M, Q, 2) holds the centres at Q evenly spaced offsets; the candidates are
+    ``PHASE_CANDIDATES`` of them, evenly spaced with a random shift ``u`` (M,) in [0, 1); the first
+    that fits wins (else the one with the most room). Phases are thus multiples of L / Q."""
+    n_table = table.shape[1]
+    first = jnp.minimum((u * n_table).astype(jnp.int32), n_table - 1)
+    cand = jnp.mod(first[:, None] + jnp.arange(PHASE_CANDIDATES) * (n_table // PHASE_CANDIDATES), n_table)
+    centres = jnp.take_along_axis(table, cand[..., None], axis=1)  # (M, K, 2)
+    room = jnp.minimum(jnp.linalg.norm(centres - pair[None, None, :2], axis=-1),
+                       jnp.linalg.norm(centres - pair[None, None, 3:5], axis=-1)) - movers.radius[:, None]
+    fits = room >= clearance
+    pick = jnp.where(fits.any(axis=1), jnp.argmax(fits, axis=1), jnp.argmax(room, axis=1))
+    rows = jnp.arange(cand.shape[0])
+    return cand[rows, pick] * movers.length / n_table, centres[rows, pick]
+
+
+def make(name: str = "a", **options: Any) -> NavEnv:
+    """A ``NavEnv`` for scenario ``name`` ('a'-'f', 'random', or 'b,c'); ``options`` are
+    ``EnvConfig`` fields. Raises ValueError naming any bad option value."""
+    fields = {f.name for f in dataclasses.fields(EnvConfig)} - {"scenario"}
+    unknown = sorted(set(options) - fields)
+    if unknown:
+        raise ValueError(f"unknown env option(s) {unknown}; allowed: {sorted(fields)}")
+    return NavEnv(name, **options)

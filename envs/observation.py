@@ -1,0 +1,111 @@
+"""Observations: the raw sparse scan (plain SAC) and BIOM region statistics (L-SAC), paper Sec. 3.2.
+
+An observation is ``[scan features x history, heading, distance, v, w]``, every entry in about
+[-1, 1]:
+
+- ``raw``: the sparse beams' ranges divided by the maximum range (41 beams by default: 45 values
+  with the four below, as Table 1).
+- ``biom``: the sparse beams (60 by default, 6 degrees apart) split into angular regions and, per
+  region, min, mean, standard deviation and median of the ranges (Eq. 12), each divided by the
+  maximum range (the standard deviation, at most half of it, times 2). ``static`` regions are finer
+  in front of the robot (Figure 3a): edges at +-12, +-30, +-54, +-90 degrees and one region behind
+  (90 to 270); ``dynamic`` regions are eight equal 45-degree sectors, the first centred ahead
+  (Figure 3b). Both give 8 regions, 32 features, a 36-d observation. Regions are (lo, hi) degrees
+  counter-clockwise from the heading, hi > lo, and may span the +-180 seam (e.g. (90, 270)).
+- heading = angle to the goal minus yaw, wrapped to [-pi, pi), divided by pi; distance to the goal
+  divided by the arena diagonal; the previous executed (v / v_max, w / w_max).
+- ``history = k`` stacks the scan features of the last k steps, newest first, so that movers can be
+  seen moving (k = 1: the paper's single scan).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+STATIC_REGIONS = ((-90, -54), (-54, -30), (-30, -12), (-12, 12), (12, 30), (30, 54), (54, 90),
+                  (90, 270))
+DYNAMIC_REGIONS = tuple((-22.5 + 45 * k, 22.5 + 45 * k) for k in range(8))
+DEFAULT_BEAMS = {"raw": 41, "biom": 60}
+MODES = ("raw", "biom")
+
+
+class Observer(NamedTuple):
+    """Static description of an observation: which beams it needs and how features are made."""
+
+    mode: str
+    regions: tuple[np.ndarray, ...]  # beam indices (into the sparse scan) of each BIOM region
+    scan_size: int  # features per scan
+    history: int
+
+    @property
+    def size(self) -> int:
+        return self.scan_size * self.history + 4
+
+
+def region_members(angles: np.ndarray, regions: Sequence[tuple[float, float]]) -> tuple[np.ndarray, ...]:
+    """Indices of the beams at ``angles`` (rad) that fall in each region (degrees, [lo, hi)).
+
+    Raises ValueError unless every beam lies in exactly one region and no region is empty."""
+    deg = np.rad2deg(angles)
+    members = []
+    for lo, hi in regions:
+        if not hi > lo or hi - lo > 360:
+            raise ValueError(f"region {(lo, hi)} must have lo < hi <= lo + 360 (degrees)")
+        members.append(np.nonzero(np.mod(deg - lo + 1e-9, 360.0) < hi - lo)[0])
+    count = np.zeros(len(angles), int)
+    for m in members:
+        count[m] += 1
+    if (count != 1).any():
+        bad = np.round(deg[count != 1], 2).tolist()
+        raise ValueError(f"regions {list(regions)} must cover the field of view once; beams at "
+                         f"{bad} degrees are in {sorted(set(count[count != 1].tolist()))} regions")
+    empty = [r for r, m in zip(regions, members) if len(m) == 0]
+    if empty:
+        raise ValueError(f"regions {empty} contain no beam; use wider regions or more beams")
+    return tuple(members)
+
+
+def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
+                  regions: Sequence[tuple[float, float]] | None = None, history: int = 1) -> Observer:
+    """An ``Observer`` for the sparse beams at ``angles`` (rad)."""
+    if mode not in MODES:
+        raise ValueError(f"observation {mode!r} is unknown; allowed: {', '.join(MODES)}")
+    if history < 1:
+        raise ValueError(f"history {history} must be >= 1")
+    if mode == "raw":
+        return Observer("raw", (), len(angles), history)
+    if regions is None:
+        if layout not in ("static", "dynamic"):
+            raise ValueError(f"region layout {layout!r} is unknown; allowed: static, dynamic")
+        regions = STATIC_REGIONS if layout == "static" else DYNAMIC_REGIONS
+    members = region_members(angles, regions)
+    return Observer("biom", members, 4 * len(members), history)
+
+
+def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp.ndarray:
+    """(R, 4) min, mean, population standard deviation and median of ``ranges`` in each region."""
+    rows = []
+    for idx in members:
+        r = ranges[..., idx]
+        mean = jnp.mean(r, axis=-1)
+        std = jnp.sqrt(jnp.mean(jnp.square(r - mean[..., None]), axis=-1))
+        rows.append(jnp.stack([jnp.min(r, axis=-1), mean, std, jnp.median(r, axis=-1)], axis=-1))
+    return jnp.stack(rows, axis=-2)
+
+
+def scan_features(observer: Observer, ranges: jnp.ndarray, range_max: float) -> jnp.ndarray:
+    """(scan_size,) normalised features of one sparse scan ``ranges`` (m)."""
+    if observer.mode == "raw":
+        return ranges / range_max
+    stats = region_statistics(ranges, observer.regions) / range_max
+    return (stats * jnp.array([1.0, 1.0, 2.0, 1.0])).reshape(-1)
+
+
+def assemble(history: jnp.ndarray, heading: jnp.ndarray, distance: jnp.ndarray,
+             vel: jnp.ndarray, diagonal: float, v_max: float, w_max: float) -> jnp.ndarray:
+    """The observation from the scan-feature ``history`` (k, F), heading (rad), distance (m) and
+    the executed (v, w)."""
+    tail = jnp.stack([heading / jnp.pi, distance / diagonal, vel[0] / v_max, vel[1] / w_max])
+    return jnp.concatenate([history.reshape(-1), tail])

@@ -1,0 +1,115 @@
+"""The six arenas (a)-(f) of the paper, procedural ``random`` layouts, and episode pools.
+
+Layouts (a)-(f) come from ``data/scenarios.json`` (a copy of ``../shared/scenarios.json``). A
+``random`` layout has a configurable number of static circles, static boxes and movers, drawn
+uniformly and rejected unless its free space is connected; a pool of them is generated once, with a
+NumPy seed, when the env is made.
+
+Episode pools: for each scene, ``pairs`` of (start x, y, yaw, goal x, y) that satisfy the static
+clearance (>= ``clearance`` from walls and static shapes, both ends) and the minimum start-goal
+distance; resets draw from this pool (one gather, no loop), and mover phases are drawn per episode
+to keep movers away from both ends. With ``fixed_start`` every pair starts at the scene's fixed
+start: the start-valid grid point nearest to (-2.4, -2.4), facing the arena centre, as the paper's
+robot starts each episode from one place.
+"""
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+from typing import Sequence
+
+import numpy as np
+
+from envs.freespace import clearance_grid, is_connected
+from envs.scene import Scene, Slots, build_scene, static_clearance
+
+NAMES = ("a", "b", "c", "d", "e", "f")
+FIXED_START_NEAR = (-2.4, -2.4)
+FIXED_GOAL_NEAR = (2.4, 2.4)
+
+
+def load_specs() -> dict[str, dict]:
+    """The scenario specs of ``scenarios.json`` by name."""
+    text = resources.files("envs").joinpath("data/scenarios.json").read_text()
+    return json.loads(text)["scenarios"]
+
+
+def random_spec(rng: np.random.Generator, n_circles: int, n_boxes: int, n_movers: int,
+                half: float = 3.0) -> dict:
+    """One random layout in the ``scenarios.json`` format (not yet checked for connectivity)."""
+    lim = half - 0.6
+    circles = [[*rng.uniform(-lim, lim, 2), rng.uniform(0.15, 0.35)] for _ in range(n_circles)]
+    boxes = [[*rng.uniform(-lim, lim, 2), rng.uniform(0.2, 1.0), rng.uniform(0.15, 0.6),
+              rng.uniform(-90, 90)] for _ in range(n_boxes)]
+    movers = []
+    for _ in range(n_movers):
+        common = dict(v=float(rng.uniform(0.08, 0.2)), r=float(rng.uniform(0.12, 0.18)))
+        kind = rng.choice(["pingpong", "orbit", "loop"])
+        if kind == "pingpong":
+            a = rng.uniform(-lim, lim, 2)
+            b = rng.uniform(-lim, lim, 2)
+            movers.append(dict(kind="pingpong", a=a.tolist(), b=b.tolist(), phase=0.0, **common))
+        elif kind == "orbit":
+            radius = rng.uniform(0.6, 2.0)
+            c = rng.uniform(-(lim - radius + 0.3), lim - radius + 0.3, 2) if radius < lim else np.zeros(2)
+            movers.append(dict(kind="orbit", c=c.tolist(), R=float(radius * rng.choice([-1, 1])),
+                               phase=0.0, **common))
+        else:
+            pts = rng.uniform(-lim, lim, (int(rng.integers(3, 5)), 2))
+            movers.append(dict(kind="loop", pts=pts.tolist(), phase=0.0, **common))
+    return {"description": "random", "static": {"circles": circles, "boxes": boxes},
+            "dynamic": movers}
+
+
+def random_specs(n_layouts: int, n_circles: int, n_boxes: int, n_movers: int, seed: int,
+                 robot_radius: float, clearance: float, max_tries: int = 100) -> list[dict]:
+    """``n_layouts`` random layouts whose free space is connected."""
+    rng = np.random.default_rng(seed)
+    slots = Slots(max(1, n_circles), max(1, n_boxes), max(1, n_movers), 4)
+    specs = []
+    for _ in range(n_layouts):
+        for _ in range(max_tries):
+            spec = random_spec(rng, n_circles, n_boxes, n_movers)
+            if is_connected(build_scene(spec, slots), robot_radius, clearance):
+                specs.append(spec)
+                break
+        else:
+            raise ValueError(f"no connected random layout with {n_circles} circles and "
+                             f"{n_boxes} boxes in {max_tries} tries; use fewer obstacles")
+    return specs
+
+
+def nearest_valid(scene: Scene, point: Sequence[float], clearance: float) -> np.ndarray:
+    """The start-valid grid cell centre nearest to ``point``."""
+    centres, grid = clearance_grid(scene)
+    iy, ix = np.nonzero(grid >= clearance)
+    d = (centres[ix] - point[0]) ** 2 + (centres[iy] - point[1]) ** 2
+    k = int(np.argmin(d))
+    return np.array([centres[ix[k]], centres[iy[k]]])
+
+
+def episode_pairs(scene: Scene, n_pairs: int, clearance: float, min_goal_distance: float,
+                  fixed_start: bool, seed: int) -> np.ndarray:
+    """(n_pairs, 5) start x, y, yaw and goal x, y drawn uniformly from the valid free space."""
+    rng = np.random.default_rng(seed)
+    half = float(scene.half)
+    pts = rng.uniform(-half + clearance, half - clearance, (8 * n_pairs, 2))
+    ok = np.asarray(static_clearance(scene, pts[:, 0], pts[:, 1])) >= clearance
+    pts = pts[ok]
+    if len(pts) < 2:
+        raise ValueError("scene has no free space for starts and goals")
+    if fixed_start:
+        start = nearest_valid(scene, FIXED_START_NEAR, clearance)
+        starts = np.tile(start, (n_pairs, 1))
+        yaw = np.full(n_pairs, math.atan2(-start[1], -start[0]))
+    else:
+        starts = pts[rng.integers(0, len(pts), n_pairs)]
+        yaw = rng.uniform(-math.pi, math.pi, n_pairs)
+    goals = np.empty_like(starts)
+    for i, s in enumerate(starts):
+        far = pts[np.linalg.norm(pts - s, axis=1) >= min_goal_distance]
+        if len(far) == 0:
+            raise ValueError(f"no goal at least {min_goal_distance} m from start {s.tolist()}")
+        goals[i] = far[rng.integers(len(far))]
+    return np.concatenate([starts, yaw[:, None], goals], axis=1)
