@@ -30,7 +30,8 @@ from envs.scenarios import episode_pairs, load_specs, random_specs
 
 PHASE_CANDIDATES = 8
 PHASE_TABLE = 256
-METRIC_KEYS = tuple(f"reward_{t}" for t in reward.TERMS) + ("distance", "stagnation_count")
+METRIC_KEYS = tuple(f"reward_{t}" for t in reward.TERMS) + ("distance", "stagnation_count",
+                                                             "step_length")
 
 
 class SimState(NamedTuple):
@@ -170,7 +171,8 @@ class NavEnv(Env):
 
         f32 = jnp.float32
         metrics = {f"reward_{k}": v for k, v in terms.items()}
-        metrics.update(distance=distance.astype(f32), stagnation_count=stuck_count.astype(f32))
+        metrics.update(distance=distance.astype(f32), stagnation_count=stuck_count.astype(f32),
+                       step_length=jnp.linalg.norm(pose[:2] - sim.pose[:2]).astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
                           stepped.episode_return.astype(f32), step)
         return State(pipeline_state=next_sim, obs=obs, reward=rew.astype(f32),

@@ -1,0 +1,178 @@
+"""``TrainConfig``: every setting of a training run, the presets, and how an algorithm picks its env.
+
+Static fields (shapes, counts, which algorithm) are hashable and fixed per compile; the numeric
+ones listed in ``SWEEPABLE`` become a traced ``sac.Hyper``, so one compile can vmap over them.
+Sources: [P] the paper (Table 1), [O] our choice, [M] chosen by measurement (README, "Presets").
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import jax.numpy as jnp
+
+from lt_sac.sac import Hyper
+
+ALGOS = ("sac", "l-sac")
+SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    scenario: str = "a"
+    """Arena: 'a'-'f', 'random', or several joined by ',' (envs.make)."""
+    algo: str = "sac"
+    """'sac' (raw scan, plain reward) or 'l-sac' (BIOM observation) [P]."""
+    preset: str = "fast"
+    """'fast' (default: the quickest configuration to 0.9 success on (a)) or 'paper' (Table 1)."""
+    env: tuple = ()
+    """Extra env options as ((name, value), ...), applied after the algorithm's and preset's."""
+    num_envs: int = 16
+    """Environments stepped together each iteration."""
+    total_steps: int = 200_000
+    """Environment steps over all envs (prefill included); rounded up to whole chunks."""
+    episodes: Optional[int] = None
+    """Stop once this many training episodes have finished (checked between chunks)."""
+    chunk_iterations: int = 500
+    """Iterations per compiled chunk; the host reports, evaluates and checkpoints between chunks."""
+    learning_starts: int = 2_000
+    """Environment steps of uniformly random actions before the first update."""
+    updates_per_iteration: int = 1
+    """Gradient updates per iteration (one iteration steps every env once)."""
+    batch_size: int = 256  # [P]
+    buffer_size: int = 100_000
+    """Replay capacity in transitions (Table 1: 50,000; more with many envs)."""
+    hidden: tuple = (64, 64)
+    """Hidden layer widths of actor and critics (paper: 256, 256)."""
+    lr: float = 1e-3  # [P] 1e-4 in the paper preset
+    gamma: float = 0.99  # [P]
+    tau: float = 0.005  # [P]
+    init_alpha: float = 0.2  # [P]
+    w_min: float = 0.0  # fusion clamp (transfer algorithms)
+    w_max: float = 1.0
+    max_grad_norm: Optional[float] = None
+    """Global-norm gradient clipping; None: off."""
+    seeds: int = 1
+    """Independent runs vmapped in one compile (seed, seed + 1, ...)."""
+    seed: int = 0
+    eval_every: int = 2
+    """Chunks between deterministic evaluations (0: only at the end)."""
+    eval_trials: int = 100
+    checkpoint_every: int = 1
+    """Chunks between checkpoints."""
+
+    def __post_init__(self):
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset {self.preset!r} is unknown; allowed: {', '.join(PRESETS)}")
+        for name in ("num_envs", "total_steps", "chunk_iterations", "updates_per_iteration",
+                     "batch_size", "buffer_size", "seeds", "eval_trials", "checkpoint_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} = {value!r} must be an integer >= 1")
+        for name in ("learning_starts", "eval_every"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 0")
+        if self.episodes is not None and self.episodes < 1:
+            raise ValueError(f"episodes = {self.episodes} must be >= 1 or None")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden = {self.hidden!r} must be one or more positive widths")
+        if self.buffer_size < self.num_envs:
+            raise ValueError(f"buffer_size = {self.buffer_size} must be >= num_envs = {self.num_envs}")
+        if self.learning_starts > self.total_steps:
+            raise ValueError(f"learning_starts = {self.learning_starts} must be <= total_steps "
+                             f"= {self.total_steps}")
+        if not self.lr > 0:
+            raise ValueError(f"lr = {self.lr} must be > 0")
+        if not 0 <= self.gamma < 1:
+            raise ValueError(f"gamma = {self.gamma} must be in [0, 1)")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau = {self.tau} must be in (0, 1]")
+        if not self.init_alpha > 0:
+            raise ValueError(f"init_alpha = {self.init_alpha} must be > 0")
+        if not 0 <= self.w_min <= self.w_max <= 1:
+            raise ValueError(f"fusion clamp w_min = {self.w_min}, w_max = {self.w_max} must "
+                             f"satisfy 0 <= w_min <= w_max <= 1")
+        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm = {self.max_grad_norm} must be > 0 or None")
+
+    @property
+    def prefill_iterations(self) -> int:
+        return math.ceil(self.learning_starts / self.num_envs)
+
+    @property
+    def num_chunks(self) -> int:
+        remaining = max(self.total_steps - self.prefill_iterations * self.num_envs, 1)
+        return math.ceil(remaining / (self.num_envs * self.chunk_iterations))
+
+    @property
+    def steps_per_chunk(self) -> int:
+        return self.num_envs * self.chunk_iterations
+
+    def hyper(self) -> Hyper:
+        return Hyper(*(jnp.asarray(getattr(self, f), jnp.float32) for f in SWEEPABLE))
+
+    def env_options(self) -> dict[str, Any]:
+        """Options for ``envs.make``: the algorithm's, then the preset's, then ``env``."""
+        options = dict(ALGO_ENV[self.algo])
+        options.update(PRESET_ENV[self.preset])
+        options.update(dict(self.env))
+        return options
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["env"] = [list(kv) for kv in self.env]
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+        d = dict(d)
+        d["env"] = tuple((k, _hashable(v)) for k, v in d.get("env", ()))
+        d["hidden"] = tuple(d.get("hidden", (64, 64)))
+        return cls(**d)
+
+
+def _hashable(v):
+    return tuple(_hashable(x) for x in v) if isinstance(v, list) else v
+
+
+ALGO_ENV = {
+    "sac": {"observation": "raw", "reward": "plain"},
+    "l-sac": {"observation": "biom", "reward": "plain"},
+}
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # [M] see README "Presets": the quickest configuration found to 0.9 success on (a).
+    "fast": dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=100_000,
+                 updates_per_iteration=1, learning_starts=2_000, total_steps=200_000,
+                 chunk_iterations=500),
+    # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
+    "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
+                  updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
+                  chunk_iterations=5_000),
+}
+
+PRESET_ENV: dict[str, dict[str, Any]] = {
+    # [M] the heading correction (envs.reward): without it SAC learns to creep and time out.
+    "fast": {"heading_offset": math.pi},
+    # [P] the reward exactly as written.
+    "paper": {},
+}
+
+
+def make_config(preset: str = "fast", **overrides: Any) -> TrainConfig:
+    """A ``TrainConfig`` from ``preset``'s values with ``overrides`` on top (any field)."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset {preset!r} is unknown; allowed: {', '.join(PRESETS)}")
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown config field(s) {unknown}; allowed: {sorted(fields)}")
+    values = dict(PRESETS[preset])
+    values.update(overrides)
+    if isinstance(values.get("env"), dict):
+        values["env"] = tuple(sorted(values["env"].items()))
+    return TrainConfig(preset=preset, **values)
