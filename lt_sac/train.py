@@ -167,10 +167,11 @@ class Run:
         self.chunk = jit(jax.vmap(trainer.chunk), donate_argnums=0)
         max_steps = trainer.env.config.max_steps if hasattr(trainer.env, "config") else 1000
 
-        def evaluate(params, hyper, key, trials):
-            return run_trials(trainer.env, trainer.agent.act, params.actor, hyper, key, trials, max_steps)
+        def evaluate(params, hyper, key):
+            return run_trials(trainer.env, trainer.agent.act, params.actor, hyper, key,
+                              config.eval_trials, max_steps)
 
-        self._evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None, None)), static_argnums=3)
+        self._evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
         self.template = jax.eval_shape(self.init, self.keys, self.hyper)
 
     def compile(self, state) -> None:
@@ -178,13 +179,13 @@ class Run:
         import jax
 
         self.chunk = self.chunk.lower(state, self.hyper).compile()
-        self._evaluate.lower(state.params, self.hyper, jax.random.PRNGKey(0),
-                             self.config.eval_trials).compile()
+        self._evaluate = self._evaluate.lower(state.params, self.hyper, jax.random.PRNGKey(0)).compile()
 
-    def evaluate(self, state, key_int: int, trials: int) -> dict[str, np.ndarray]:
+    def evaluate(self, state, key_int: int) -> dict[str, np.ndarray]:
+        """Deterministic-policy trials (``config.eval_trials`` per run) with eval key ``key_int``."""
         import jax
 
-        out = self._evaluate(state.params, self.hyper, jax.random.PRNGKey(key_int), trials)
+        out = self._evaluate(state.params, self.hyper, jax.random.PRNGKey(key_int))
         return to_host(out)
 
 
@@ -232,8 +233,10 @@ def _write_json(path: Path, obj: Any) -> None:
 
 
 def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
-              resume: bool = False, progress: bool = True) -> dict:
-    """Train (or continue) the sweep in ``run_dir``; returns the summary. Exit codes are the CLI's."""
+              resume: bool = False, progress: bool = True, stop_after: Optional[int] = None) -> dict:
+    """Train (or continue) the sweep in ``run_dir`` and return the summary (status 'finished',
+    'nan', or 'stopped' when ``stop_after`` chunks ran in this call, as if the process was killed
+    right after that checkpoint)."""
     import jax
     from tqdm import tqdm
 
@@ -284,7 +287,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
         eps = np.maximum(m["episodes"], 1)
         line["mean_return"] = (m["return_sum"] / eps).round(4).tolist()
         if config.eval_every and (c + 1) % config.eval_every == 0 and c + 1 < config.num_chunks:
-            line.update(eval_summary(run.evaluate(state, 10_000 + c, config.eval_trials)))
+            line.update(eval_summary(run.evaluate(state, 10_000 + c)))
         lines.append(line)
         _write_metrics(run_dir / METRICS, lines)
         finished = config.episodes is not None and episodes_done.min() >= config.episodes
@@ -303,11 +306,16 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
         bar.update(config.steps_per_chunk)
         if finished:
             break
+        if stop_after is not None and c + 1 - start_chunk >= stop_after and c + 1 < config.num_chunks:
+            status = "stopped"
+            break
     bar.close()
     summary = {"status": status, "message": message, "runs": runs, "env_steps": env_steps,
                "episodes": episodes_done.tolist(), "wall_time": round(time.time() - t_start, 3)}
+    if status == "stopped":
+        return summary
     if status == "finished":
-        summary.update(eval_summary(run.evaluate(state, 99_999, config.eval_trials)))
+        summary.update(eval_summary(run.evaluate(state, 99_999)))
         summary["eval_trials"] = config.eval_trials
     _write_json(run_dir / SUMMARY, summary)
     return summary

@@ -1,0 +1,140 @@
+"""Shared fixtures for the envs suite: each env is made once per session and its jitted functions
+are shared, so every JAX compile happens at most once. ``jax.jit`` compiles lazily on first call,
+so a fixture costs only the env's construction until a test actually uses a function.
+
+Also NumPy float64 reference implementations (scene signed distance, mover scripts) written from
+``../shared/scenarios.json``'s format, independently of ``envs``: tests compare against them.
+"""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+from envs.scenarios import load_specs
+
+
+def _compiled(env):
+    """An env with its jitted functions (compiled on first use, then shared)."""
+    return SimpleNamespace(
+        env=env,
+        reset=jax.jit(env.reset),
+        step=jax.jit(env.step),
+        vreset=jax.jit(jax.vmap(env.reset)),
+        vstep=jax.jit(jax.vmap(env.step)),
+        telemetry=jax.jit(env.telemetry),
+    )
+
+
+@pytest.fixture(scope="session")
+def specs():
+    return load_specs()
+
+
+@pytest.fixture(scope="session")
+def env_a():
+    """Scenario (a), raw observation, plain reward: the workhorse for single-env checks."""
+    return _compiled(envs.make("a", episode_pairs=256))
+
+
+@pytest.fixture(scope="session")
+def env_a_ibrm():
+    return _compiled(envs.make("a", reward="ibrm", episode_pairs=64))
+
+
+@pytest.fixture(scope="session")
+def env_d_scripted():
+    """Scenario (d) with the scripted mover phases (no random phase): movers are predictable."""
+    return _compiled(envs.make("d", random_phase=False, episode_pairs=64))
+
+
+@pytest.fixture(scope="session")
+def pool():
+    """All six paper scenarios in one pool: one compiled reset/step serves every scene."""
+    return _compiled(envs.make("a,b,c,d,e,f", episode_pairs=256))
+
+
+@pytest.fixture(scope="session")
+def pool_resets(pool):
+    """4096 vmapped resets of the pool (shared by the scenario and env tests)."""
+    return pool.vreset(jax.random.split(jax.random.key(1234), 4096))
+
+
+@pytest.fixture(scope="session")
+def env_biom():
+    """Scenario (e) (statics and movers), BIOM with the auto (dynamic) layout, 2 scans stacked."""
+    return _compiled(envs.make("e", observation="biom", history=2, episode_pairs=64))
+
+
+# ------------------------------------------------------------------ NumPy float64 references
+def ref_static_sdf(spec: dict, x, y, half: float = 3.0) -> np.ndarray:
+    """Distance from points to the nearest wall, static circle or static box (negative inside a
+    shape), from a scenarios.json spec (box = [x, y, width, height, yaw_deg])."""
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y, np.float64)
+    d = half - np.maximum(np.abs(x), np.abs(y))
+    for cx, cy, r in spec["static"]["circles"]:
+        d = np.minimum(d, np.sqrt((x - cx) ** 2 + (y - cy) ** 2) - r)
+    for bx, by, w, h, yaw_deg in spec["static"]["boxes"]:
+        d = np.minimum(d, ref_box_sdf(x, y, bx, by, w / 2, h / 2, math.radians(yaw_deg)))
+    return d
+
+
+def ref_box_sdf(x, y, bx, by, hx, hy, yaw):
+    c, s = math.cos(yaw), math.sin(yaw)
+    lx = (x - bx) * c + (y - by) * s
+    ly = -(x - bx) * s + (y - by) * c
+    qx, qy = np.abs(lx) - hx, np.abs(ly) - hy
+    outside = np.sqrt(np.maximum(qx, 0.0) ** 2 + np.maximum(qy, 0.0) ** 2)
+    return outside + np.minimum(np.maximum(qx, qy), 0.0)
+
+
+def _walk_closed_polyline(points: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Point at arc length s (any shape, taken mod the length) along the closed polyline."""
+    seg = np.roll(points, -1, axis=0) - points
+    lengths = np.linalg.norm(seg, axis=1)
+    total = lengths.sum()
+    s = np.mod(s, total)
+    out = np.empty(s.shape + (2,))
+    flat_s, flat_out = s.reshape(-1), out.reshape(-1, 2)
+    for k, sk in enumerate(flat_s):
+        acc = 0.0
+        for i in range(len(points)):
+            if sk < acc + lengths[i] or i == len(points) - 1:
+                frac = (sk - acc) / lengths[i]
+                flat_out[k] = points[i] + min(max(frac, 0.0), 1.0) * seg[i]
+                break
+            acc += lengths[i]
+    return out
+
+
+def ref_mover_position(mover: dict, offset: float, t) -> np.ndarray:
+    """Centre of one scripted mover at times ``t`` with an extra arc-length offset (m), read from
+    the scenarios.json ``_motions`` text: pingpong phase in [0, 1) of the A->B->A cycle, orbit
+    phase in radians (R < 0 clockwise), loop phase in metres."""
+    t = np.asarray(t, np.float64)
+    if mover["kind"] == "pingpong":
+        a, b = np.array(mover["a"], float), np.array(mover["b"], float)
+        length = np.linalg.norm(b - a)
+        s = np.mod(mover["phase"] * 2 * length + offset + mover["v"] * t, 2 * length)
+        frac = np.where(s <= length, s / length, 2.0 - s / length)  # triangle wave A->B->A
+        return a + frac[..., None] * (b - a)
+    if mover["kind"] == "orbit":
+        radius, sign = abs(mover["R"]), math.copysign(1.0, mover["R"])
+        angle = mover["phase"] + sign * (offset + mover["v"] * t) / radius
+        c = np.array(mover["c"], float)
+        return c + radius * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    if mover["kind"] == "loop":
+        pts = np.array(mover["pts"], float)
+        return _walk_closed_polyline(pts, mover["phase"] + offset + mover["v"] * t)
+    raise AssertionError(mover["kind"])
+
+
+@pytest.fixture(scope="session")
+def ref():
+    return SimpleNamespace(static_sdf=ref_static_sdf, box_sdf=ref_box_sdf,
+                           mover_position=ref_mover_position)
