@@ -73,5 +73,7 @@ def load_checkpoint(path: str | os.PathLike, template: Any) -> tuple[Any, dict]:
         if value.shape != np.shape(x):
             raise ValueError(f"checkpoint {path}: {name} has shape {value.shape}, the config "
                              f"expects {np.shape(x)}")
-        leaves.append(value.astype(np.asarray(x).dtype))
+        # x may be a jax.ShapeDtypeStruct (a template from jax.eval_shape): np.asarray of it is
+        # an object array, so take its dtype directly.
+        leaves.append(value.astype(x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype))
     return jax.tree_util.tree_unflatten(treedef, leaves), meta

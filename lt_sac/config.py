@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any, Optional
 
 import jax.numpy as jnp
 
+from lt_sac.fusion import TRANSFER_ALGOS, pretrained_observation
 from lt_sac.sac import Hyper
 
-ALGOS = ("sac", "l-sac")
+ALGOS = ("sac", "l-sac") + TRANSFER_ALGOS
 SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max")
 
 
@@ -23,7 +25,16 @@ class TrainConfig:
     scenario: str = "a"
     """Arena: 'a'-'f', 'random', or several joined by ',' (envs.make)."""
     algo: str = "sac"
-    """'sac' (raw scan, plain reward) or 'l-sac' (BIOM observation) [P]."""
+    """[P] 'sac' (raw scan, plain reward), 'l-sac' (BIOM), 't-sac' (FPTM, raw), 'lt-sac' (FPTM +
+    BIOM + IBRM), 'ft-sac', 'f-sac' (initialised from the pretrained run; f-sac freezes the first
+    ``frozen_layers``), 'zero-shot' (the pretrained policy, no training), 'residual' [O]
+    (lt_sac.fusion). Transfer algorithms need ``pretrained``."""
+    pretrained: Optional[str] = None
+    """Run folder of the source run (an ordinary ``python -m lt_sac.train`` run)."""
+    pretrained_run: int = 0
+    """Which run of the source sweep to transfer from."""
+    frozen_layers: int = 1
+    """f-sac: leading layers of actor and critics kept frozen (1: the input layer)."""
     preset: str = "fast"
     """'fast' (default: the quickest configuration to 0.9 success on (a)) or 'paper' (Table 1)."""
     env: tuple = ()
@@ -65,6 +76,14 @@ class TrainConfig:
     def __post_init__(self):
         if self.algo not in ALGOS:
             raise ValueError(f"algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
+        if self.algo in TRANSFER_ALGOS:
+            if self.pretrained is None:
+                raise ValueError(f"algo {self.algo!r} transfers a pretrained run: give pretrained "
+                                 f"= RUN_DIR (--pretrained)")
+            for name in ("config.json", "checkpoint.npz"):
+                if not (Path(self.pretrained) / name).is_file():
+                    raise ValueError(f"pretrained = {self.pretrained!r} is not a finished run "
+                                     f"folder: it has no {name}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset {self.preset!r} is unknown; allowed: {', '.join(PRESETS)}")
         for name in ("num_envs", "total_steps", "chunk_iterations", "updates_per_iteration",
@@ -117,6 +136,8 @@ class TrainConfig:
     def env_options(self) -> dict[str, Any]:
         """Options for ``envs.make``: the algorithm's, then the preset's, then ``env``."""
         options = dict(ALGO_ENV[self.algo])
+        if self.algo in INHERIT_OBSERVATION:
+            options.update(pretrained_observation(self.pretrained))
         options.update(PRESET_ENV[self.preset])
         options.update(dict(self.env))
         return options
@@ -142,7 +163,15 @@ def _hashable(v):
 ALGO_ENV = {
     "sac": {"observation": "raw", "reward": "plain"},
     "l-sac": {"observation": "biom", "reward": "plain"},
+    "t-sac": {"observation": "raw", "reward": "plain"},
+    "lt-sac": {"observation": "biom", "reward": "ibrm"},
+    "ft-sac": {"reward": "plain"},
+    "f-sac": {"reward": "plain"},
+    "zero-shot": {"reward": "plain"},
+    "residual": {"reward": "plain"},
 }
+INHERIT_OBSERVATION = ("ft-sac", "f-sac", "zero-shot", "residual")
+"""Algorithms that see what their pretrained run saw (its observation options)."""
 
 PRESETS: dict[str, dict[str, Any]] = {
     # [M] see README "Presets": the quickest configuration found to 0.9 success on (a).

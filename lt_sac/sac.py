@@ -39,12 +39,18 @@ class Hyper(NamedTuple):
 class Agent(NamedTuple):
     """How an actor is made and acts. ``sample(params, obs, key, hyper) -> (executed action,
     log pi(a_new|s))``; ``act(params, obs, hyper) -> deterministic executed action``;
-    ``trainable``: None, or a pytree of 0/1 like the actor's parameters (0 = frozen)."""
+    ``weights(params, obs, hyper) -> w(s)`` for fusion policies (None otherwise);
+    ``init_params(params) -> params`` replaces freshly initialised ``SACParams`` (transfer by
+    initialisation); ``trainable`` / ``critic_trainable``: None, or pytrees of 0/1 like the
+    actor's / critics' parameters (0 = frozen)."""
 
     init: Callable[[jax.Array], Any]
     sample: Callable[..., tuple[jnp.ndarray, jnp.ndarray]]
     act: Callable[..., jnp.ndarray]
+    weights: Optional[Callable[..., jnp.ndarray]] = None
+    init_params: Optional[Callable[[Any], Any]] = None
     trainable: Optional[Any] = None
+    critic_trainable: Optional[Any] = None
 
 
 class SACParams(NamedTuple):
@@ -86,6 +92,9 @@ def sac_init(key: jax.Array, agent: Agent, obs_size: int, action_size: int,
     critic = critic_init(k_critic, obs_size, action_size, hidden)
     log_alpha = jnp.log(jnp.asarray(hyper.init_alpha, jnp.float32))
     params = SACParams(actor, critic, critic, log_alpha)
+    if agent.init_params is not None:
+        params = agent.init_params(params)
+        actor, critic = params.actor, params.critic
     return params, SACOptState(adam_init(actor), adam_init(critic), adam_init(log_alpha))
 
 
@@ -110,6 +119,8 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
         return jnp.sum(keep * err) / jnp.maximum(jnp.sum(keep), 1.0), jnp.mean(q)
 
     (c_loss, q_mean), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(params.critic)
+    if agent.critic_trainable is not None:
+        c_grads = jax.tree_util.tree_map(lambda g, m: g * m, c_grads, agent.critic_trainable)
     critic, critic_opt = adam_update(c_grads, opt.critic, params.critic, hyper.lr,
                                      max_grad_norm=max_grad_norm)
 

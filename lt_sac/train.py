@@ -24,6 +24,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from lt_sac.config import ALGOS, PRESETS, SWEEPABLE, TrainConfig, make_config
+from lt_sac.fusion import OBSERVATION_FIELDS, TRANSFER_ALGOS, pretrained_observation
 
 CACHE_ENV = "LT_SAC_CACHE_DIR"
 CHECKPOINT, CONFIG, METRICS, SUMMARY = "checkpoint.npz", "config.json", "metrics.jsonl", "summary.json"
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="a-f, random, or several joined by ',' (default a)")
     p.add_argument("--algo", choices=ALGOS, help="algorithm (default sac)")
     p.add_argument("--preset", default="fast", choices=sorted(PRESETS), help="default fast")
+    p.add_argument("--pretrained", metavar="RUN_DIR", help="source run of a transfer algorithm")
     p.add_argument("--num-envs", type=int, help="envs stepped together")
     p.add_argument("--steps", type=int, help="total env steps over all envs")
     p.add_argument("--episodes", type=int, help="stop after this many training episodes")
@@ -82,7 +84,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, l
     overrides = _pairs(args.set, "--set")
     flags = {"scenario": args.scenario, "algo": args.algo, "num_envs": args.num_envs,
              "total_steps": args.steps, "episodes": args.episodes, "seeds": args.seeds,
-             "seed": args.seed}
+             "seed": args.seed, "pretrained": args.pretrained}
     overrides.update({k: v for k, v in flags.items() if v is not None})
     if "hidden" in overrides:
         overrides["hidden"] = tuple(overrides["hidden"]) if isinstance(overrides["hidden"], list) \
@@ -115,6 +117,13 @@ def validate_env(config: TrainConfig) -> None:
     if unknown:
         raise UsageError(f"unknown env option(s) {unknown}; allowed: {sorted(fields)}")
     envs.EnvConfig(scenario=config.scenario, **options)
+    if config.algo in TRANSFER_ALGOS:
+        source = pretrained_observation(config.pretrained)
+        diff = {k: (source.get(k), options.get(k)) for k in OBSERVATION_FIELDS
+                if source.get(k) != options.get(k)}
+        if diff:
+            raise UsageError(f"--pretrained {config.pretrained} does not fit --algo {config.algo}: "
+                             f"observation options differ (pretrained, target): {diff}")
 
 
 def sweep_runs(config: TrainConfig, sweep: dict[str, list[float]]) -> list[dict[str, Any]]:
@@ -161,6 +170,7 @@ class Run:
         n_dev = math.gcd(len(runs), len(devices))
         sharding = NamedSharding(Mesh(np.array(devices[:n_dev]), ("sweep",)), PartitionSpec("sweep"))
         self.hyper, self.keys = jax.device_put((self.hyper, self.keys), sharding)
+        self.sharding = sharding
         self.n_devices = n_dev
         jit = lambda f, **kw: jax.jit(f, in_shardings=sharding, out_shardings=sharding, **kw)
         self.init = jit(jax.vmap(trainer.init))
@@ -253,6 +263,9 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     start_chunk, env_steps = 0, config.prefill_iterations * config.num_envs
     if resume:
         state, meta = load_checkpoint(run_dir / CHECKPOINT, run.template)
+        # Place the loaded (host) state as run.init places a fresh one, so that the chunk and the
+        # evaluation compile for the same input shardings the chunk's outputs will have.
+        state = jax.device_put(state, run.sharding)
         start_chunk, env_steps = meta["chunk"], meta["env_steps"]
     else:
         state = run.init(run.keys, run.hyper)
@@ -262,7 +275,8 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     bar.update(start_chunk * config.steps_per_chunk)
     t_start = time.time()
     status, message = "finished", ""
-    for c in range(start_chunk, config.num_chunks):
+    first_chunk = config.num_chunks if config.algo == "zero-shot" else start_chunk
+    for c in range(first_chunk, config.num_chunks):
         t0 = time.time()
         state, m = run.chunk(state, run.hyper)
         m = to_host(m)

@@ -20,12 +20,15 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 from lt_sac.config import TrainConfig
+from lt_sac.fusion import TRANSFER_ALGOS, check_compatible, load_pretrained, transfer_agent
 from lt_sac.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
 from lt_sac.sac import Agent, Hyper, SACOptState, SACParams, gaussian_agent, sac_init, sac_update
 
 OUTCOME_NAMES = ("success", "collision_static", "collision_moving", "timeout", "stagnation")
 """Outcome codes 1..5 of ``envs.OUTCOMES``, counted per chunk."""
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy")
+MEAN_KEYS = LOSS_KEYS + ("fusion_w_mean", "fusion_w_std")
+"""Chunk metrics averaged over iterations (the others are summed)."""
 
 
 class TrainState(NamedTuple):
@@ -76,6 +79,10 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
         env = envs.make(config.scenario, **config.env_options())
     obs_size, action_size = int(env.observation_size), int(env.action_size)
     hidden = tuple(config.hidden)
+    if agent is None and config.algo in TRANSFER_ALGOS:
+        pre = load_pretrained(config.pretrained, config.pretrained_run)
+        check_compatible(pre, obs_size, action_size, config.env_options())
+        agent = transfer_agent(config.algo, pre, obs_size, action_size, hidden, config.frozen_layers)
     agent = agent or gaussian_agent(obs_size, action_size, hidden)
     target_entropy = -float(action_size)
     n = config.num_envs
@@ -108,8 +115,12 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
 
     def iteration(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
         key, k_act, k_upd = jax.random.split(state.key, 3)
-        action, _ = agent.sample(state.params.actor, state.env_state.obs, k_act, hyper)
+        obs = state.env_state.obs
+        action, _ = agent.sample(state.params.actor, obs, k_act, hyper)
         state, _, stats = env_step(state._replace(key=key), action)
+        if agent.weights is not None:
+            w = agent.weights(state.params.actor, obs, hyper)
+            stats.update(fusion_w_mean=jnp.mean(w), fusion_w_std=jnp.std(w))
 
         def update(carry, k):
             params, opt = carry
@@ -127,7 +138,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
     def chunk(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
         state, stats = jax.lax.scan(lambda s, _: iteration(s, hyper), state, None,
                                     config.chunk_iterations)
-        out = {k: (jnp.mean(v) if k in LOSS_KEYS else jnp.sum(v)) for k, v in stats.items()}
+        out = {k: (jnp.mean(v) if k in MEAN_KEYS else jnp.sum(v)) for k, v in stats.items()}
         return state, out
 
     return Trainer(config, env, agent, init, chunk)

@@ -1,0 +1,193 @@
+"""Policy transfer from a pretrained run: FPTM action-level fusion (paper Sec. 3.1) and baselines.
+
+- ``t-sac`` / ``lt-sac`` (FPTM): the frozen pretrained actor gives ``a_pre`` (its deterministic
+  action); a new tanh-Gaussian actor gives ``a_new``; a fusion network (2 hidden ReLU layers of the
+  config's width, sigmoid, then clamp to ``[w_min, w_max]``, one weight per action dimension) gives
+  ``w(s)``; ``a = w a_pre + (1 - w) a_new`` is executed and stored. The actor loss
+  ``alpha log pi(a_new|s) - min Q(s, a)`` reaches the new actor and the fusion network, never the
+  pretrained parameters (they are constants of the compiled step, not part of the trained state).
+  Defaults ``w_min = 0, w_max = 1``: the full range, so the learner decides how much to trust the
+  prior; both are sweepable.
+- ``residual`` (ours): ``a = clip(a_pre + a_res, -1, 1)`` with ``a_res`` the new tanh-Gaussian.
+- ``ft-sac``: actor and critics initialised from the pretrained run, everything trained.
+- ``f-sac``: the same with the first ``frozen_layers`` layers (default 1, the input layer: the
+  LiDAR feature extractor) of actor and critics frozen.
+- ``zero-shot``: the pretrained policy evaluated unchanged (fusion with ``w = 1``, no training).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lt_sac.nn import mlp_apply, mlp_init
+from lt_sac.policy import deterministic_action, sample_action
+from lt_sac.sac import Agent
+
+FUSION_ALGOS = ("t-sac", "lt-sac", "zero-shot")
+TRANSFER_ALGOS = FUSION_ALGOS + ("ft-sac", "f-sac", "residual")
+OBSERVATION_FIELDS = ("observation", "regions", "region_edges", "history", "obs_beams", "n_beams",
+                      "fov", "range_max")
+"""Env options that shape the observation: a pretrained actor only fits a target that matches."""
+
+
+class Pretrained(NamedTuple):
+    """One run of a finished training folder."""
+
+    run_dir: str
+    env_options: dict  # the source run's env options
+    hidden: tuple
+    actor: Any  # parameters of the source actor
+    critic: Any  # twin critics, leaves stacked on a leading axis of 2
+
+
+def _read_run_config(run_dir: Path) -> dict:
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise ValueError(f"pretrained run {run_dir}: no config.json there; not a run folder")
+    return json.loads(path.read_text())
+
+
+def load_pretrained(run_dir: str | Path, run_index: int = 0) -> Pretrained:
+    """The actor and critics of run ``run_index`` of the sweep saved in ``run_dir``."""
+    from lt_sac.config import TrainConfig
+
+    run_dir = Path(run_dir)
+    saved = _read_run_config(run_dir)
+    config = TrainConfig.from_dict(saved["config"])
+    n_runs = len(saved["runs"])
+    if not 0 <= run_index < n_runs:
+        raise ValueError(f"pretrained run index {run_index} is out of range; {run_dir} holds "
+                         f"{n_runs} run(s)")
+    path = run_dir / "checkpoint.npz"
+    if not path.is_file():
+        raise ValueError(f"pretrained run {run_dir}: no checkpoint.npz there")
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError) as e:
+        raise ValueError(f"pretrained checkpoint {path} is corrupt or unreadable: {e}") from None
+
+    def layers(prefix: str):
+        out, i = [], 0
+        while f"{prefix}[{i}]['w']" in arrays:
+            out.append({k: jnp.asarray(arrays[f"{prefix}[{i}]['{k}']"][run_index]) for k in ("w", "b")})
+            i += 1
+        if not out:
+            raise ValueError(f"pretrained checkpoint {path} has no {prefix}: not an lt-sac run")
+        return out
+
+    return Pretrained(str(run_dir), config.env_options(), tuple(config.hidden),
+                      layers(".params.actor"), layers(".params.critic"))
+
+
+def pretrained_observation(run_dir: str | Path) -> dict:
+    """The observation-shaping env options of the run in ``run_dir`` (read from its config)."""
+    from lt_sac.config import TrainConfig
+
+    config = TrainConfig.from_dict(_read_run_config(Path(run_dir))["config"])
+    options = config.env_options()
+    return {k: options[k] for k in OBSERVATION_FIELDS if k in options}
+
+
+def check_compatible(pre: Pretrained, obs_size: int, action_size: int, env_options: dict) -> None:
+    """Raise ValueError naming both sides when the pretrained actor cannot act in the target."""
+    src_obs = pre.actor[0]["w"].shape[0]
+    src_act = pre.actor[-1]["w"].shape[1] // 2
+    src = {k: pre.env_options.get(k) for k in OBSERVATION_FIELDS}
+    dst = {k: env_options.get(k) for k in OBSERVATION_FIELDS}
+    if src_obs != obs_size or src_act != action_size or src != dst:
+        diff = {k: (src[k], dst[k]) for k in OBSERVATION_FIELDS if src[k] != dst[k]}
+        raise ValueError(
+            f"pretrained run {pre.run_dir} does not fit the target: observation size {src_obs} vs "
+            f"{obs_size}, action size {src_act} vs {action_size}; differing options "
+            f"(pretrained, target): {diff}")
+
+
+def fusion_weights(params: Any, obs: jnp.ndarray, w_min, w_max) -> jnp.ndarray:
+    """w(s) (..., A): sigmoid of the fusion network, clamped to [w_min, w_max]."""
+    return jnp.clip(jax.nn.sigmoid(mlp_apply(params, obs)), w_min, w_max)
+
+
+def fusion_agent(pre_actor: Any, obs_size: int, action_size: int, hidden: tuple,
+                 fixed_weight: float | None = None) -> Agent:
+    """The FPTM policy; ``fixed_weight`` replaces w(s) by a constant (1.0: zero-shot)."""
+    sizes_new = (obs_size, *hidden, 2 * action_size)
+    sizes_w = (obs_size, hidden[0], hidden[0], action_size)
+
+    def init(key):
+        k_new, k_w = jax.random.split(key)
+        return {"new": mlp_init(k_new, sizes_new), "fusion": mlp_init(k_w, sizes_w)}
+
+    def weights(p, obs, hyper):
+        if fixed_weight is not None:
+            return jnp.full(obs.shape[:-1] + (action_size,), fixed_weight)
+        return fusion_weights(p["fusion"], obs, hyper.w_min, hyper.w_max)
+
+    def blend(p, obs, hyper, a_new):
+        w = weights(p, obs, hyper)
+        return w * deterministic_action(pre_actor, obs) + (1.0 - w) * a_new
+
+    def sample(p, obs, key, hyper):
+        a_new, logp = sample_action(p["new"], obs, key)
+        return blend(p, obs, hyper, a_new), logp
+
+    def act(p, obs, hyper):
+        return blend(p, obs, hyper, deterministic_action(p["new"], obs))
+
+    return Agent(init, sample, act, weights=weights)
+
+
+def residual_agent(pre_actor: Any, obs_size: int, action_size: int, hidden: tuple) -> Agent:
+    """``a = clip(a_pre + a_res, -1, 1)``; the log-probability is that of ``a_res``."""
+    sizes = (obs_size, *hidden, 2 * action_size)
+
+    def sample(p, obs, key, hyper):
+        a_res, logp = sample_action(p, obs, key)
+        return jnp.clip(deterministic_action(pre_actor, obs) + a_res, -1.0, 1.0), logp
+
+    def act(p, obs, hyper):
+        return jnp.clip(deterministic_action(pre_actor, obs) + deterministic_action(p, obs), -1.0, 1.0)
+
+    return Agent(lambda key: mlp_init(key, sizes), sample, act)
+
+
+def layer_mask(params: Any, frozen_layers: int) -> Any:
+    """0 for the leaves of the first ``frozen_layers`` layers of an MLP (list of layers), else 1;
+    works for stacked twin critics too (the layer list is the outermost structure)."""
+    return [jax.tree_util.tree_map(lambda x: jnp.full(x.shape, float(i >= frozen_layers)), layer)
+            for i, layer in enumerate(params)]
+
+
+def transfer_agent(algo: str, pre: Pretrained, obs_size: int, action_size: int, hidden: tuple,
+                   frozen_layers: int) -> Agent:
+    """The ``Agent`` of transfer algorithm ``algo`` (``TRANSFER_ALGOS``) from ``pre``."""
+    from lt_sac.sac import gaussian_agent
+
+    if algo in ("t-sac", "lt-sac"):
+        return fusion_agent(pre.actor, obs_size, action_size, hidden)
+    if algo == "zero-shot":
+        return fusion_agent(pre.actor, obs_size, action_size, hidden, fixed_weight=1.0)
+    if algo == "residual":
+        return residual_agent(pre.actor, obs_size, action_size, hidden)
+    if tuple(hidden) != tuple(pre.hidden):
+        raise ValueError(f"{algo} starts from the pretrained networks, so hidden = {tuple(hidden)} "
+                         f"must equal the pretrained run's {tuple(pre.hidden)}")
+    if algo not in ("ft-sac", "f-sac"):
+        raise ValueError(f"algo {algo!r} is not a transfer algorithm; allowed: {', '.join(TRANSFER_ALGOS)}")
+
+    def init_params(params):
+        return params._replace(actor=pre.actor, critic=pre.critic, target_critic=pre.critic)
+
+    base = gaussian_agent(obs_size, action_size, tuple(hidden))
+    if algo == "ft-sac":
+        return base._replace(init_params=init_params)
+    if not 1 <= frozen_layers < len(pre.actor):
+        raise ValueError(f"frozen_layers = {frozen_layers} must be in [1, {len(pre.actor) - 1}] "
+                         f"for networks of {len(pre.actor)} layers")
+    return base._replace(init_params=init_params, trainable=layer_mask(pre.actor, frozen_layers),
+                         critic_trainable=layer_mask(pre.critic, frozen_layers))
