@@ -1,7 +1,8 @@
 """Analytic 2-D LiDAR: exact ranges from ray casts against walls, static shapes and movers.
 
-Beam ``i`` of ``n`` points at ``-pi + 2 pi i / n`` (radians, counter-clockwise from the robot's
-heading) for a full circle, so beam ``n // 2`` looks straight ahead; a partial field of view spans
+Beam ``i`` of ``n`` points at ``2 pi (i - n // 2) / n`` (radians, counter-clockwise from the robot's
+heading; ``-pi + 2 pi i / n`` for even ``n``) for a full circle, so beam ``n // 2`` looks straight
+ahead for every ``n``; a partial field of view spans
 ``[-fov/2, fov/2]`` with both ends included. The policy sees a sparse subset (``sparse_indices``)
 and only those beams are cast each step; ``cast_rays`` takes precomputed beam directions and
 rotates them by the yaw, so there is no trig per ray. Obstacle slots are a Python loop over
@@ -27,7 +28,7 @@ def is_full_circle(fov: float) -> bool:
 def beam_angles(n_beams: int, fov: float) -> np.ndarray:
     """Angles (rad, robot frame) of the ``n_beams`` beams of a LiDAR with field of view ``fov``."""
     if is_full_circle(fov):
-        return -math.pi + 2 * math.pi * np.arange(n_beams) / n_beams
+        return 2 * math.pi * (np.arange(n_beams) - n_beams // 2) / n_beams
     return np.linspace(-fov / 2, fov / 2, n_beams)
 
 

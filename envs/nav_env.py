@@ -175,8 +175,9 @@ class NavEnv(Env):
                        step_length=jnp.linalg.norm(pose[:2] - sim.pose[:2]).astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
                           stepped.episode_return.astype(f32), step)
+        # Keep keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) store in info.
         return State(pipeline_state=next_sim, obs=obs, reward=rew.astype(f32),
-                     done=done.astype(f32), metrics=metrics, info=info)
+                     done=done.astype(f32), metrics=metrics, info={**state.info, **info})
 
     def scene(self, sim: SimState) -> Scene:
         """The ``Scene`` of ``sim``'s episode (an unbatched ``sim``)."""

@@ -1,0 +1,165 @@
+"""Policy transfer (lt_sac.fusion): the FPTM blend, the clamp, frozen pretrained parameters, the
+FT-SAC / F-SAC initialisations, compatibility errors, and every transfer algorithm training."""
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lt_sac.config import make_config
+from lt_sac.fusion import (check_compatible, fusion_agent, fusion_weights, layer_mask,
+                           load_pretrained)
+from lt_sac.nn import mlp_init
+from lt_sac.policy import deterministic_action
+from lt_sac.train import train_run
+from lt_sac.trainer import make_trainer
+
+TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
+            learning_starts=64, eval_trials=4, eval_every=0)
+
+
+def _source(tmp_path_factory, algo):
+    run_dir = tmp_path_factory.mktemp(f"src-{algo}")
+    config = make_config("fast", algo=algo, total_steps=64 + 2 * 80, **TINY)
+    summary = train_run(config, {}, run_dir, progress=False)
+    assert summary["status"] == "finished"
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def raw_source(tmp_path_factory):
+    return _source(tmp_path_factory, "sac")
+
+
+@pytest.fixture(scope="module")
+def biom_source(tmp_path_factory):
+    return _source(tmp_path_factory, "l-sac")
+
+
+def _target(algo, source, **kw):
+    return make_config("fast", algo=algo, scenario="b", pretrained=str(source),
+                       total_steps=64 + 2 * 80, **{**TINY, **kw})
+
+
+def _trained(config, chunks=2):
+    trainer = make_trainer(config)
+    hyper = config.hyper()
+    init, chunk = jax.jit(trainer.init), jax.jit(trainer.chunk)
+    start = init(jax.random.PRNGKey(1), hyper)
+    state, metrics = start, None
+    for _ in range(chunks):
+        state, metrics = chunk(state, hyper)
+    return trainer, start, state, metrics
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-1e3, 1e3), st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.integers(0, 2**16))
+def test_fusion_weight_stays_inside_clamp(scale, a, b, seed):
+    w_min, w_max = min(a, b), max(a, b)
+    params = mlp_init(jax.random.PRNGKey(seed), (5, 8, 8, 2))
+    obs = scale * jax.random.normal(jax.random.PRNGKey(seed + 1), (64, 5))
+    w = np.asarray(fusion_weights(params, obs, w_min, w_max))
+    assert w.shape == (64, 2)
+    assert (w >= np.float32(w_min)).all() and (w <= np.float32(w_max)).all()
+
+
+def test_weight_one_executes_the_pretrained_action():
+    pre = mlp_init(jax.random.PRNGKey(0), (6, 8, 4))
+    agent = fusion_agent(pre, 6, 2, (8,))
+    params = agent.init(jax.random.PRNGKey(1))
+    obs = jax.random.normal(jax.random.PRNGKey(2), (32, 6))
+    hyper = make_config("fast").hyper()._replace(w_min=jnp.float32(1.0), w_max=jnp.float32(1.0))
+    action, logp = agent.sample(params, obs, jax.random.PRNGKey(3), hyper)
+    np.testing.assert_array_equal(action, deterministic_action(pre, obs))
+    assert np.isfinite(logp).all()
+    # with w = 0 the executed action is the new policy's sample
+    hyper0 = hyper._replace(w_min=jnp.float32(0.0), w_max=jnp.float32(0.0))
+    a0, _ = agent.sample(params, obs, jax.random.PRNGKey(3), hyper0)
+    assert not np.allclose(a0, action)
+
+
+def test_t_sac_trains_and_leaves_the_pretrained_actor_untouched(raw_source):
+    config = _target("t-sac", raw_source)
+    trainer, start, state, metrics = _trained(config)
+    pre = load_pretrained(raw_source)
+    assert set(state.params.actor) == {"new", "fusion"}  # no pretrained leaf is trained
+    changed = jax.tree_util.tree_map(lambda a, b: not np.array_equal(a, b),
+                                     start.params.actor, state.params.actor)
+    assert all(jax.tree_util.tree_leaves(changed))  # new actor and fusion network both learn
+    # the pretrained actor inside the trained agent is bit-identical to the checkpoint's
+    obs = state.env_state.obs
+    ones = config.hyper()._replace(w_min=jnp.float32(1.0), w_max=jnp.float32(1.0))
+    np.testing.assert_array_equal(trainer.agent.act(state.params.actor, obs, ones),
+                                  deterministic_action(pre.actor, obs))
+    assert 0.0 <= float(metrics["fusion_w_mean"]) <= 1.0
+    assert np.isfinite(float(metrics["fusion_w_std"]))
+
+
+def test_ft_sac_starts_from_the_pretrained_networks(raw_source):
+    config = _target("ft-sac", raw_source)
+    trainer, start, state, _ = _trained(config, chunks=1)
+    pre = load_pretrained(raw_source)
+    for got, want in ((start.params.actor, pre.actor), (start.params.critic, pre.critic),
+                      (start.params.target_critic, pre.critic)):
+        jax.tree_util.tree_map(np.testing.assert_array_equal, got, want)
+    moved = jax.tree_util.tree_map(lambda a, b: not np.array_equal(a, b),
+                                   start.params.actor, state.params.actor)
+    assert all(jax.tree_util.tree_leaves(moved))
+
+
+def test_f_sac_freezes_exactly_the_first_layers(raw_source):
+    config = _target("f-sac", raw_source, frozen_layers=1)
+    _, start, state, _ = _trained(config)
+    for net in ("actor", "critic"):
+        before, after = getattr(start.params, net), getattr(state.params, net)
+        for k in ("w", "b"):
+            np.testing.assert_array_equal(before[0][k], after[0][k])
+            for i in range(1, len(before)):
+                assert not np.array_equal(before[i][k], after[i][k]), (net, i, k)
+
+
+def test_layer_mask_marks_leading_layers():
+    params = mlp_init(jax.random.PRNGKey(0), (3, 4, 4, 2))
+    mask = layer_mask(params, 2)
+    assert [float(m["w"].max()) for m in mask] == [0.0, 0.0, 1.0]
+
+
+@pytest.mark.parametrize("algo", ["lt-sac", "zero-shot", "residual"])
+def test_other_transfer_algorithms_train(algo, raw_source, biom_source):
+    source = biom_source if algo == "lt-sac" else raw_source
+    _, _, state, metrics = _trained(_target(algo, source))
+    assert np.isfinite(float(metrics["critic_loss"]))
+    assert float(metrics["episodes"]) >= 0
+
+
+def test_zero_shot_acts_as_the_pretrained_policy(raw_source):
+    config = _target("zero-shot", raw_source)
+    trainer = make_trainer(config)
+    pre = load_pretrained(raw_source)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), config.hyper())
+    obs = state.env_state.obs
+    np.testing.assert_array_equal(trainer.agent.act(state.params.actor, obs, config.hyper()),
+                                  deterministic_action(pre.actor, obs))
+
+
+def test_incompatible_pretrained_run_names_both_sides(biom_source):
+    pre = load_pretrained(biom_source)
+    with pytest.raises(ValueError, match=r"observation size 36 vs 45.*'biom', 'raw'"):
+        check_compatible(pre, 45, 2, {"observation": "raw"})
+    out = subprocess.run([sys.executable, "-m", "lt_sac.train", "--algo", "t-sac", "--scenario", "b",
+                          "--pretrained", str(biom_source), "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "biom" in out.stderr and "raw" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_transfer_without_pretrained_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="pretrained"):
+        make_config("fast", algo="t-sac")
+    with pytest.raises(ValueError, match="no checkpoint.npz"):
+        (tmp_path / "config.json").write_text("{}")
+        make_config("fast", algo="t-sac", pretrained=str(tmp_path))

@@ -1,0 +1,222 @@
+"""Observations: hand-computed BIOM statistics on crafted scans, region membership (including the
++-180 degree seam), the documented dimensions, bounds on random states, and input errors."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs import lidar
+from envs.observation import (DYNAMIC_REGIONS, STATIC_REGIONS, make_observer, region_members,
+                              region_statistics, scan_features)
+
+# eight beams 45 degrees apart starting behind the robot: -180, -135, ..., 135 degrees
+ANGLES8 = np.deg2rad(np.arange(-180, 180, 45.0))
+# regions: two beams (-90, -45), one beam (0), two beams (45, 90), and three beams across the
+# seam (135, -180, -135)
+REGIONS = ((-100, -30), (-30, 30), (30, 100), (100, 260))
+RANGES8 = jnp.array([1.0, 2.0, 0.5, 1.5, 3.0, 0.2, 0.6, 2.5])
+
+
+def test_region_members_crafted():
+    members = region_members(ANGLES8, REGIONS)
+    assert [m.tolist() for m in members] == [[2, 3], [4], [5, 6], [0, 1, 7]]
+
+
+def test_region_members_half_open_and_seam():
+    # [lo, hi): a beam on an edge belongs to the region that starts there
+    members = region_members(ANGLES8, ((-90, 0), (0, 90), (90, 270)))
+    assert [m.tolist() for m in members] == [[2, 3], [4, 5], [0, 1, 6, 7]]
+    # the same seam region written with negative degrees
+    members = region_members(ANGLES8, ((-270, -90), (-90, 90)))
+    assert [m.tolist() for m in members] == [[0, 1, 6, 7], [2, 3, 4, 5]]
+
+
+def test_region_statistics_crafted():
+    stats = np.asarray(region_statistics(RANGES8, region_members(ANGLES8, REGIONS)))
+    r3 = np.array([1.0, 2.0, 2.5])  # the seam region, an odd count
+    expected = np.array([
+        [0.5, 1.0, 0.5, 1.0],  # [0.5, 1.5]: even count, median = mean of the middle two
+        [3.0, 3.0, 0.0, 3.0],  # one beam: std 0, every statistic equals it
+        [0.2, 0.4, 0.2, 0.4],  # [0.2, 0.6]
+        [1.0, 5.5 / 3, math.sqrt(((r3 - 5.5 / 3) ** 2).mean()), 2.0],  # odd count: middle value
+    ])
+    np.testing.assert_allclose(stats, expected, atol=1e-6)
+
+
+def test_region_statistics_even_median_of_four_and_population_std():
+    # halves of the circle: [1, 2, 0.5, 1.5] and [3, 0.2, 0.6, 2.5]
+    stats = np.asarray(region_statistics(RANGES8, region_members(ANGLES8, ((-180, 0), (0, 180)))))
+    np.testing.assert_allclose(stats[0], [0.5, 1.25, math.sqrt(0.3125), 1.25], atol=1e-6)
+    # [0.2, 0.6, 2.5, 3.0]: median (0.6 + 2.5) / 2, mean 1.575, population std
+    v = np.array([3.0, 0.2, 0.6, 2.5])
+    np.testing.assert_allclose(stats[1], [0.2, 1.575, math.sqrt(((v - 1.575) ** 2).mean()), 1.55], atol=1e-6)
+
+
+def test_region_statistics_batched():
+    batch = jnp.stack([RANGES8, RANGES8[::-1], jnp.full(8, 2.0)])
+    members = region_members(ANGLES8, REGIONS)
+    stats = np.asarray(region_statistics(batch, members))
+    assert stats.shape == (3, 4, 4)
+    np.testing.assert_allclose(stats[0], np.asarray(region_statistics(RANGES8, members)), atol=1e-7)
+    np.testing.assert_allclose(stats[2], [[2.0, 2.0, 0.0, 2.0]] * 4, atol=1e-6)
+
+
+def test_scan_features_normalise_and_order():
+    obs = make_observer("biom", ANGLES8, regions=REGIONS)
+    assert obs.scan_size == 16 and obs.size == 20
+    feat = np.asarray(scan_features(obs, RANGES8, 3.5))
+    # region-major [min, mean, 2 std, median] / range_max
+    np.testing.assert_allclose(feat[:8], np.array([0.5, 1.0, 1.0, 1.0, 3.0, 3.0, 0.0, 3.0]) / 3.5, atol=1e-6)
+    raw = make_observer("raw", ANGLES8)
+    assert raw.scan_size == 8 and raw.size == 12
+    np.testing.assert_allclose(np.asarray(scan_features(raw, RANGES8, 3.5)), np.asarray(RANGES8) / 3.5, atol=1e-7)
+
+
+def _default_sparse_angles(n):
+    return lidar.beam_angles(360, 2 * math.pi)[lidar.sparse_indices(360, n, 2 * math.pi)]
+
+
+def test_default_region_layouts_on_sixty_beams():
+    angles = _default_sparse_angles(60)  # every 6 degrees
+    static = make_observer("biom", angles, "static")
+    # (-90,-54): -90..-60 (6), (-54,-30): 4, (-30,-12): 3, (-12,12): 4, (12,30): 3, (30,54): 4,
+    # (54,90): 6, behind (90,270): 30
+    assert [len(m) for m in static.regions] == [6, 4, 3, 4, 3, 4, 6, 30]
+    dynamic = make_observer("biom", angles, "dynamic")
+    # 45-degree sectors centred at 0, 45, ...: 7 beams (-18..18) around multiples of 90, else 8
+    assert [len(m) for m in dynamic.regions] == [7, 8, 7, 8, 7, 8, 7, 8]
+    assert DYNAMIC_REGIONS[0] == (-22.5, 22.5)  # the first sector is centred ahead
+    assert static.size == dynamic.size == 36
+    assert len(STATIC_REGIONS) == 8
+
+
+# ------------------------------------------------------------------------------ dimensions
+def test_documented_dimensions(env_a, env_biom):
+    assert env_a.env.observation_size == 45
+    assert env_a.reset(jax.random.key(0)).obs.shape == (45,)
+    assert envs.make("c", observation="biom", episode_pairs=8).observation_size == 36
+    assert envs.make("f", observation="biom", episode_pairs=8).observation_size == 36
+    assert envs.make("a", history=3, episode_pairs=8).observation_size == 3 * 41 + 4
+    # BIOM with 2 scans: 2 x 32 + 4 (the observation's shape: test_biom_observation_...)
+    assert env_biom.env.observation_size == 68
+    # the custom region layout sets the size: 3 regions -> 12 features + 4
+    env = envs.make("a", observation="biom", region_edges=((-60, 60), (60, 180), (180, 300)),
+                    episode_pairs=8)
+    assert env.observation_size == 16
+
+
+def test_auto_layout_follows_movers():
+    static = envs.make("c", observation="biom", episode_pairs=8)
+    dynamic = envs.make("f", observation="biom", episode_pairs=8)
+    assert [len(m) for m in static.observer.regions] == [6, 4, 3, 4, 3, 4, 6, 30]
+    assert [len(m) for m in dynamic.observer.regions] == [7, 8, 7, 8, 7, 8, 7, 8]
+
+
+# ------------------------------------------------------------------------------ bounds
+@pytest.fixture(scope="module")
+def biom_rollout(env_biom):
+    """16 BIOM envs reset and stepped 60 times with random actions in one jitted lax.scan
+    (which also checks that step keeps the state's structure): first obs, (obs, done) per step,
+    and the final state."""
+    env, n_envs, n_steps = env_biom.env, 16, 60
+
+    def run(key):
+        k_reset, k_act = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+
+        def body(s, k):
+            a = jax.random.uniform(k, (n_envs, 2), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            return s, (s.obs, s.done)
+
+        last, out = jax.lax.scan(body, state, jax.random.split(k_act, n_steps))
+        return state.obs, out, last
+
+    return jax.jit(run)(jax.random.key(0))
+
+
+def _check_bounds(obs):
+    obs = np.asarray(obs)
+    assert np.isfinite(obs).all()
+    assert obs.min() >= -1.01 and obs.max() <= 1.01, (obs.min(), obs.max())
+    assert (obs[..., -4] >= -1.0).all() and (obs[..., -4] < 1.0 + 1e-6).all()  # heading / pi
+    assert (obs[..., -3] >= 0.0).all() and (obs[..., -3] <= 1.0).all()  # distance / diagonal
+    assert (obs[..., -2] >= 0.0).all()  # v / v_max
+
+
+def test_biom_observation_stays_bounded_and_history_shifts(biom_rollout):
+    first, (obs, done), _ = biom_rollout
+    assert first.shape == (16, 68) and obs.shape == (60, 16, 68)
+    _check_bounds(first)
+    _check_bounds(obs)
+    obs, done = np.asarray(obs), np.asarray(done)
+    # a fresh episode fills its history with one scan; later the older block is the previous scan
+    np.testing.assert_allclose(np.asarray(first)[:, :32], np.asarray(first)[:, 32:64])
+    prev, cur = obs[:-1], obs[1:]
+    running = done[1:] == 0
+    np.testing.assert_allclose(cur[running][:, 32:64], prev[running][:, :32], atol=1e-6)
+    assert running.mean() > 0.5
+    # the scan features actually vary (not a constant vector)
+    assert obs[..., :32].std() > 0.05
+
+
+def test_raw_observation_stays_bounded_across_scenarios(pool, pool_resets):
+    state = jax.tree_util.tree_map(lambda x: x[:64], pool_resets)
+    _check_bounds(state.obs)
+    key = jax.random.key(9)
+    for _ in range(20):
+        key, k = jax.random.split(key)
+        state = pool.vstep(state, jax.random.uniform(k, (64, 2), minval=-1.0, maxval=1.0))
+        _check_bounds(state.obs)
+        ranges = np.asarray(state.obs[:, :41]) * 3.5
+        assert ranges.min() >= 0.12 - 1e-5 and ranges.max() <= 3.5 + 1e-5
+
+
+def test_biom_features_come_from_the_sparse_scan(env_biom, biom_rollout):
+    *_, last = biom_rollout
+    tel = env_biom.telemetry(last)
+    sparse = np.asarray(tel["ranges"])[:, env_biom.env.sparse]
+    want = jax.vmap(lambda r: scan_features(env_biom.env.observer, r, 3.5))(jnp.asarray(sparse))
+    np.testing.assert_allclose(np.asarray(last.obs[:, :32]), np.asarray(want), atol=1e-5)
+    # 60 beams, dynamic (auto) layout for a scene with movers
+    assert len(env_biom.env.sparse) == 60
+    assert [len(m) for m in env_biom.env.observer.regions] == [7, 8, 7, 8, 7, 8, 7, 8]
+
+
+# ------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("regions, pattern", [
+    (((-90, 90),), "cover the field of view"),  # the back half is missing
+    (((-180, 0), (-50, 180)), "cover the field of view"),  # overlap: -45 is in both
+    (((-180, 180), (10, 11)), "no beam|cover"),  # an extra region that holds nothing
+    (((30, 10), (10, 390)), r"\(30, 10\)"),  # hi <= lo
+])
+def test_bad_regions_raise_value_error(regions, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        region_members(ANGLES8, regions)
+
+
+def test_empty_region_raises_value_error_naming_it():
+    # the regions cover the circle once, but (1, 2) falls between two beams
+    with pytest.raises(ValueError, match=r"\(1, 2\)"):
+        region_members(ANGLES8, ((-180, 1), (1, 2), (2, 180)))
+
+
+@pytest.mark.parametrize("options, pattern", [
+    ({"observation": "rgb"}, "'rgb'"),
+    ({"regions": "diagonal"}, "'diagonal'"),
+    ({"observation": "biom", "region_edges": ((-90, 90),)}, r"-90, 90"),
+    ({"history": 0}, "history = 0"),
+])
+def test_bad_observation_options_raise_value_error(options, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        envs.make("a", episode_pairs=4, **options)
+
+
+def test_make_observer_rejects_unknown_mode_and_layout():
+    with pytest.raises(ValueError, match="'depth'"):
+        make_observer("depth", ANGLES8)
+    with pytest.raises(ValueError, match="'spiral'"):
+        make_observer("biom", ANGLES8, layout="spiral")
