@@ -61,6 +61,7 @@ class EnvConfig:
     mover_clearance: float = 0.6  # [D] m from mover surfaces at t = 0
     min_goal_distance: float = 2.0  # [D] m
     fixed_start: bool = False  # [P] one start per scene (envs.scenarios)
+    fixed_goal: bool = False  # [P] one goal per scene too: the path-length test of Figure 8
     random_phase: bool = True  # [D] draw mover phases per episode; False: the scripted phases
     collision: str = "geometric"
     """[D] 'geometric' (robot disc vs shapes) or 'lidar' (min sparse beam < collision_range; this

@@ -30,8 +30,10 @@ from envs.scenarios import episode_pairs, load_specs, random_specs
 
 PHASE_CANDIDATES = 8
 PHASE_TABLE = 256
-METRIC_KEYS = tuple(f"reward_{t}" for t in reward.TERMS) + ("distance", "stagnation_count",
-                                                             "step_length")
+METRIC_KEYS = tuple(f"reward_{t}" for t in reward.TERMS) + (
+    "distance", "stagnation_count", "step_length", "clearance", "angular_velocity")
+"""Per-step ``metrics``: reward terms, distance to goal (m), IBRM counter, the step's displacement
+(m), the clearance between robot disc and nearest obstacle or wall (m), the executed w (rad/s)."""
 
 
 class SimState(NamedTuple):
@@ -79,7 +81,7 @@ class NavEnv(Env):
         scenes = [build_scene(s, self.slots) for s in specs]
         self.pairs = jnp.asarray(np.stack([
             episode_pairs(sc, cfg.episode_pairs, cfg.start_clearance, cfg.min_goal_distance,
-                          cfg.fixed_start, cfg.pair_seed + i) for i, sc in enumerate(scenes)]),
+                          cfg.fixed_start, cfg.pair_seed + i, cfg.fixed_goal) for i, sc in enumerate(scenes)]),
             jnp.float32)
         self.scenes = stack_scenes(scenes)
         # Mover centres at PHASE_TABLE evenly spaced arc offsets: reset-time phase candidates.
@@ -172,7 +174,9 @@ class NavEnv(Env):
         f32 = jnp.float32
         metrics = {f"reward_{k}": v for k, v in terms.items()}
         metrics.update(distance=distance.astype(f32), stagnation_count=stuck_count.astype(f32),
-                       step_length=jnp.linalg.norm(pose[:2] - sim.pose[:2]).astype(f32))
+                       step_length=jnp.linalg.norm(pose[:2] - sim.pose[:2]).astype(f32),
+                       clearance=(jnp.minimum(d_static, d_mover) - cfg.robot_radius).astype(f32),
+                       angular_velocity=vel[1].astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
                           stepped.episode_return.astype(f32), step)
         # Keep keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) store in info.

@@ -10,7 +10,8 @@ clearance (>= ``clearance`` from walls and static shapes, both ends) and the min
 distance; resets draw from this pool (one gather, no loop), and mover phases are drawn per episode
 to keep movers away from both ends. With ``fixed_start`` every pair starts at the scene's fixed
 start: the start-valid grid point nearest to (-2.4, -2.4), facing the arena centre, as the paper's
-robot starts each episode from one place.
+robot starts each episode from one place; with ``fixed_goal`` the goal is the start-valid grid point
+nearest to (2.4, 2.4) (the fixed start and goal of the path-length test, Figure 8).
 """
 from __future__ import annotations
 
@@ -90,7 +91,7 @@ def nearest_valid(scene: Scene, point: Sequence[float], clearance: float) -> np.
 
 
 def episode_pairs(scene: Scene, n_pairs: int, clearance: float, min_goal_distance: float,
-                  fixed_start: bool, seed: int) -> np.ndarray:
+                  fixed_start: bool, seed: int, fixed_goal: bool = False) -> np.ndarray:
     """(n_pairs, 5) start x, y, yaw and goal x, y drawn uniformly from the valid free space."""
     rng = np.random.default_rng(seed)
     half = float(scene.half)
@@ -107,6 +108,13 @@ def episode_pairs(scene: Scene, n_pairs: int, clearance: float, min_goal_distanc
         starts = pts[rng.integers(0, len(pts), n_pairs)]
         yaw = rng.uniform(-math.pi, math.pi, n_pairs)
     goals = np.empty_like(starts)
+    if fixed_goal:
+        goals[:] = nearest_valid(scene, FIXED_GOAL_NEAR, clearance)
+        far = np.linalg.norm(goals - starts, axis=1) >= min_goal_distance
+        if not far.all():
+            raise ValueError(f"the fixed goal {goals[0].tolist()} is closer than "
+                             f"{min_goal_distance} m to a start")
+        return np.concatenate([starts, yaw[:, None], goals], axis=1)
     for i, s in enumerate(starts):
         far = pts[np.linalg.norm(pts - s, axis=1) >= min_goal_distance]
         if len(far) == 0:

@@ -1,7 +1,9 @@
-"""Figures (extra ``plot``: matplotlib, PNG): arenas and trajectories over them.
+"""Figures (extra ``plot``: matplotlib, PNG): arenas, trajectories, training curves, UEM bars.
 
 ``draw_scene`` draws one scene of an env (walls, static shapes, movers' paths and their t = 0
-positions); ``plot_arenas`` draws the six arenas (a)-(f) side by side.
+positions); ``plot_arenas`` the six arenas (a)-(f); ``plot_trajectories`` robot paths over an
+arena (Figure 8); ``plot_training_curves`` success and return with bands over seeds (Figures 5-7);
+``plot_uem_bars`` UEM per scenario and algorithm (Figure 9).
 """
 from __future__ import annotations
 
@@ -65,8 +67,81 @@ def plot_arenas(path: str | Path) -> Path:
         draw_scene(ax, envs.make(name, episode_pairs=8), 0,
                    f"({name})\n{specs[name]['description'].split('(')[0].strip()}")
     fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_training_curves(run_dirs, path: str | Path, window: int = 100) -> Path:
+    """Training success rate and mean return against finished episodes, one line per folder:
+    the mean over its runs (seeds) with a band from the lowest to the highest run (Figures 5-7)."""
+    import json
+
+    from lt_sac.evaluate import training_curve
+    from lt_sac.scoring import smoothed_success
+
+    plt = _pyplot()
+    fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for run_dir in run_dirs:
+        run_dir = Path(run_dir)
+        lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+        n_runs = len(np.atleast_1d(lines[0]["episodes"])) if lines else 0
+        curves = [training_curve(lines, i) for i in range(n_runs)]
+        if not curves:
+            continue
+        x = np.cumsum(curves[0][0])
+        succ = np.array([smoothed_success(e, s, window) for e, s, _ in curves])
+        ret = np.array([r / np.maximum(e, 1) for e, _, r in curves])
+        config = json.loads((run_dir / "config.json").read_text())["config"]
+        label = f"{config['algo']} ({config['scenario']})"
+        for ax, y in ((ax_s, succ), (ax_r, ret)):
+            line, = ax.plot(x, y.mean(0), label=label)
+            ax.fill_between(x, y.min(0), y.max(0), alpha=0.2, color=line.get_color())
+    ax_s.set_ylabel("training success rate")
+    ax_r.set_ylabel("mean episode return")
+    for ax in (ax_s, ax_r):
+        ax.set_xlabel("finished training episodes (all envs)")
+        ax.grid(alpha=0.3)
+    ax_s.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_uem_bars(rows, path: str | Path) -> Path:
+    """UEM per scenario and algorithm (Figure 9) from ``lt_sac.evaluate.table_rows``."""
+    plt = _pyplot()
+    scenarios = sorted({r["scenario"] for r in rows})
+    algos = sorted({r["algo"] for r in rows})
+    width = 0.8 / max(len(algos), 1)
+    fig, ax = plt.subplots(figsize=(max(4, 1.5 * len(scenarios)), 3.6))
+    for j, algo in enumerate(algos):
+        vals = [next((r["UEM"] for r in rows if r["scenario"] == s and r["algo"] == algo), np.nan)
+                for s in scenarios]
+        ax.bar(np.arange(len(scenarios)) + j * width, vals, width, label=algo)
+    ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, [f"({s})" for s in scenarios])
+    ax.set_ylabel("UEM")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_trajectories(env, poses, path: str | Path, goals=None, title: Optional[str] = None) -> Path:
+    """Robot paths ``poses`` (list of (T, >=2) arrays, m) over scene 0 of ``env`` (Figure 8)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4, 4))
+    draw_scene(ax, env, 0, title)
+    for i, p in enumerate(poses):
+        p = np.asarray(p)
+        ax.plot(p[:, 0], p[:, 1], lw=1.5)
+        ax.plot(p[0, 0], p[0, 1], "o", color="tab:green", ms=4)
+        if goals is not None:
+            ax.plot(goals[i][0], goals[i][1], "*", color="tab:red", ms=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    plt = _pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

@@ -175,7 +175,9 @@ class Run:
         jit = lambda f, **kw: jax.jit(f, in_shardings=sharding, out_shardings=sharding, **kw)
         self.init = jit(jax.vmap(trainer.init))
         self.chunk = jit(jax.vmap(trainer.chunk), donate_argnums=0)
-        max_steps = trainer.env.config.max_steps if hasattr(trainer.env, "config") else 1000
+        env_config = getattr(trainer.env, "config", None)
+        max_steps = env_config.max_steps if env_config is not None else 1000
+        self.dt = env_config.dt if env_config is not None else 1.0
 
         def evaluate(params, hyper, key):
             return run_trials(trainer.env, trainer.agent.act, params.actor, hyper, key,
@@ -210,17 +212,13 @@ def to_host(tree: Any) -> Any:
     return jax.tree_util.tree_map(np.asarray, tree)
 
 
-def eval_summary(result: dict[str, np.ndarray]) -> dict[str, list[float]]:
-    from lt_sac.trainer import OUTCOME_NAMES
+def eval_summary(result: dict[str, np.ndarray], dt: float) -> dict[str, list]:
+    """Per-run success-test statistics, each a list over runs, keys prefixed ``eval_``."""
+    from lt_sac.evaluate import summarize_trials
 
-    outcome = result["outcome"]
-    out = {f"eval_{name}": (outcome == code).mean(axis=-1).tolist()
-           for code, name in enumerate(OUTCOME_NAMES, 1)}
-    out["eval_return"] = result["return"].mean(axis=-1).tolist()
-    ok = outcome == 1
-    path = np.where(ok, result["path_length"], 0.0).sum(-1) / np.maximum(ok.sum(-1), 1)
-    out["eval_path_length"] = np.where(ok.any(-1), path, np.nan).tolist()
-    return out
+    per_run = [summarize_trials({k: v[i] for k, v in result.items()}, dt)
+               for i in range(len(result["outcome"]))]
+    return {f"eval_{k}": [r[k] for r in per_run] for k in per_run[0] if k != "trials"}
 
 
 def _read_metrics(path: Path, before_chunk: int) -> list[dict]:
@@ -301,7 +299,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
         eps = np.maximum(m["episodes"], 1)
         line["mean_return"] = (m["return_sum"] / eps).round(4).tolist()
         if config.eval_every and (c + 1) % config.eval_every == 0 and c + 1 < config.num_chunks:
-            line.update(eval_summary(run.evaluate(state, 10_000 + c)))
+            line.update(eval_summary(run.evaluate(state, 10_000 + c), run.dt))
         lines.append(line)
         _write_metrics(run_dir / METRICS, lines)
         finished = config.episodes is not None and episodes_done.min() >= config.episodes
@@ -329,7 +327,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     if status == "stopped":
         return summary
     if status == "finished":
-        summary.update(eval_summary(run.evaluate(state, 99_999)))
+        summary.update(eval_summary(run.evaluate(state, 99_999), run.dt))
         summary["eval_trials"] = config.eval_trials
     _write_json(run_dir / SUMMARY, summary)
     return summary

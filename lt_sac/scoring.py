@@ -1,0 +1,78 @@
+"""Scores of a policy and a run: Wilson intervals, the convergence episode E_s, SPL, and UEM.
+
+Convergence rule (the paper gives none): the training success curve is taken per chunk, smoothed
+over a trailing window of at least ``window`` finished episodes; its final level ``F`` is the mean
+of the smoothed curve over the last ``tail`` fraction of chunks. The run converges at the first
+chunk after which the smoothed curve never again falls more than ``band`` below ``F``, provided
+``F >= min_level``; E_s is the number of training episodes finished before that chunk. A run that
+never converges gets ``max_episodes`` (the paper uses the maximum episode count), defaulting to all
+episodes of the run.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+
+def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval (95% for z = 1.96) of a binomial proportion."""
+    if trials <= 0:
+        raise ValueError(f"trials = {trials} must be >= 1")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes = {successes} must be in [0, trials = {trials}]")
+    p = successes / trials
+    denom = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def smoothed_success(episodes: Sequence[float], successes: Sequence[float],
+                     window: int = 100) -> np.ndarray:
+    """Per chunk, the success rate over the trailing chunks that hold >= ``window`` episodes."""
+    e, s = np.asarray(episodes, float), np.asarray(successes, float)
+    out = np.zeros(len(e))
+    for k in range(len(e)):
+        j = k
+        while j > 0 and e[j:k + 1].sum() < window:
+            j -= 1
+        out[k] = s[j:k + 1].sum() / max(e[j:k + 1].sum(), 1.0)
+    return out
+
+
+def convergence_episode(episodes: Sequence[float], successes: Sequence[float], window: int = 100,
+                        band: float = 0.1, tail: float = 0.1, min_level: float = 0.5,
+                        max_episodes: Optional[float] = None) -> tuple[float, bool]:
+    """(E_s, converged) for per-chunk counts of finished ``episodes`` and ``successes``."""
+    e = np.asarray(episodes, float)
+    total = float(e.sum()) if max_episodes is None else float(max_episodes)
+    if len(e) == 0:
+        return total, False
+    curve = smoothed_success(e, successes, window)
+    n_tail = max(1, int(math.ceil(tail * len(curve))))
+    level = float(curve[-n_tail:].mean())
+    if level < min_level:
+        return total, False
+    below = np.nonzero(curve < level - band)[0]
+    start = 0 if len(below) == 0 else int(below[-1]) + 1
+    if start >= len(curve):
+        return total, False
+    return float(e[:start].sum()), True
+
+
+def spl(success: np.ndarray, shortest: np.ndarray, path: np.ndarray) -> float:
+    """Success weighted by path length (Anderson et al., 2018): mean of S l / max(p, l)."""
+    s, l, p = (np.asarray(x, float) for x in (success, shortest, path))
+    return float(np.mean(s * l / np.maximum(np.maximum(p, l), 1e-9)))
+
+
+def uem(success: float, path_length: float, ret: float, convergence_episode: float,
+        weights: Sequence[float] = (0.2, 0.2, 0.2, 0.4)) -> float:
+    """The paper's unified metric: a S + b / (1 + L) + c R / (1 + |R|) + d / (1 + E_s)."""
+    if len(weights) != 4 or abs(sum(weights) - 1.0) > 1e-6 or min(weights) < 0:
+        raise ValueError(f"weights = {tuple(weights)} must be four non-negative numbers summing to 1")
+    a, b, c, d = weights
+    return (a * success + b / (1.0 + path_length) + c * ret / (1.0 + abs(ret))
+            + d / (1.0 + convergence_episode))
