@@ -48,6 +48,20 @@ def save_checkpoint(path: str | os.PathLike, tree: Any, meta: dict) -> None:
     write_atomic(path, buf.getvalue())
 
 
+def read_meta(path: str | os.PathLike) -> dict:
+    """The metadata of the checkpoint at ``path``; ValueError naming the file if it is unreadable."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {path} does not exist")
+    try:
+        with np.load(path) as data:
+            if META not in data.files:
+                raise ValueError(f"checkpoint {path} has no metadata; not an lt-sac checkpoint")
+            return json.loads(data[META].tobytes().decode())
+    except (OSError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as e:
+        raise ValueError(f"checkpoint {path} is corrupt or unreadable: {e}") from None
+
+
 def load_checkpoint(path: str | os.PathLike, template: Any) -> tuple[Any, dict]:
     """The tree saved at ``path``, in the structure of ``template``, and its metadata.
 

@@ -217,8 +217,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(markdown_table(rows))
     out = Path(args.json) if args.json else Path(args.run_dirs[0]) / "evaluation.json"
     from lt_sac.checkpoint import write_atomic
+    from lt_sac.train import strict_json
 
-    write_atomic(out, (json.dumps({"rows": rows, "reports": reports}, indent=2) + "\n").encode())
+    write_atomic(out, (json.dumps(strict_json({"rows": rows, "reports": reports}), indent=2)
+                       + "\n").encode())
     print(f"report: {out}")
     if args.plot:
         from lt_sac.plots import plot_training_curves, plot_uem_bars

@@ -228,16 +228,27 @@ def _read_metrics(path: Path, before_chunk: int) -> list[dict]:
     return [x for x in lines if x["chunk"] < before_chunk]
 
 
+def strict_json(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as None, so that files are strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    return obj
+
+
 def _write_metrics(path: Path, lines: list[dict]) -> None:
     from lt_sac.checkpoint import write_atomic
 
-    write_atomic(path, "".join(json.dumps(x) + "\n" for x in lines).encode())
+    write_atomic(path, "".join(json.dumps(strict_json(x)) + "\n" for x in lines).encode())
 
 
 def _write_json(path: Path, obj: Any) -> None:
     from lt_sac.checkpoint import write_atomic
 
-    write_atomic(path, (json.dumps(obj, indent=2) + "\n").encode())
+    write_atomic(path, (json.dumps(strict_json(obj), indent=2) + "\n").encode())
 
 
 def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
@@ -343,6 +354,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 raise UsageError(f"--resume {run_dir}: no {CONFIG} there; not a run folder")
             if not (run_dir / CHECKPOINT).is_file():
                 raise UsageError(f"--resume {run_dir}: no {CHECKPOINT} there; nothing to resume")
+            from lt_sac.checkpoint import read_meta
+
+            read_meta(run_dir / CHECKPOINT)
             saved = json.loads((run_dir / CONFIG).read_text())
             config, sweep = TrainConfig.from_dict(saved["config"]), saved["sweep"]
             validate_env(config)

@@ -1,0 +1,252 @@
+"""SAC on probe environments whose optimum is known, and the terminated / truncated split.
+
+The probe is a one-step bandit: the observation is constant, every step ends the episode as
+*terminated*, and the reward is ``-(a0 - 0.5)^2 - (a1 + 0.3)^2``. The critic's target is then
+exactly the reward (``1 - terminated = 0`` removes the bootstrap and its entropy term), so
+``Q(s, a) -> r(a)`` and in particular ``Q(s, a*) -> 0``; the actor's deterministic action must
+approach ``a* = (0.5, -0.3)`` (the entropy bonus only widens the policy around it).
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+from lt_sac.config import make_config
+from lt_sac.policy import deterministic_action
+from lt_sac.sac import critic_apply, gaussian_agent, sac_init, sac_update
+from lt_sac.trainer import _transition, make_train, make_trainer
+
+A_STAR = np.array([0.5, -0.3])
+FAST_COMPILE = {"xla_backend_optimization_level": 0}  # a third of the compile time, same maths
+
+
+class Bandit(Env):
+    """One-step bandit; ``truncate=True`` ends every step by a timeout instead."""
+
+    def __init__(self, truncate: bool = False):
+        self.truncate = truncate
+
+    def reset(self, rng):
+        z = jnp.zeros(())
+        return State(pipeline_state=None, obs=jnp.ones(1), reward=z, done=z, metrics={},
+                     info={"truncation": z})
+
+    def step(self, state, action):
+        reward = -jnp.sum(jnp.square(action - jnp.asarray(A_STAR, jnp.float32)))
+        return state.replace(reward=reward, done=jnp.ones(()),
+                             info={"truncation": jnp.full((), float(self.truncate))})
+
+    @property
+    def observation_size(self):
+        return 1
+
+    @property
+    def action_size(self):
+        return 2
+
+    @property
+    def backend(self):
+        return "jax"
+
+
+def _reward(a):
+    return -np.sum((np.asarray(a) - A_STAR) ** 2, axis=-1)
+
+
+CONFIG = dict(hidden=(32, 32), num_envs=4, batch_size=64, buffer_size=4096, learning_starts=256,
+              chunk_iterations=500, total_steps=256 + 4 * 2000)
+
+
+@pytest.fixture(scope="module")
+def bandit_run():
+    config = make_config(**CONFIG)
+    train = jax.jit(make_train(config, Bandit()), compiler_options=FAST_COMPILE)
+    return config, train(jax.random.PRNGKey(0))
+
+
+def test_bandit_learns_the_optimal_action(bandit_run):
+    config, (state, metrics) = bandit_run
+    assert metrics["critic_loss"].shape == (config.num_chunks,)
+    action = np.asarray(deterministic_action(state.params.actor, jnp.ones(1)))
+    np.testing.assert_allclose(action, A_STAR, atol=0.05)
+    # The temperature falls while the entropy is above its target -dim(A) = -2, and the entropy
+    # falls towards it.
+    entropy = np.asarray(metrics["entropy"])
+    assert entropy[0] > entropy[-1] > -2.5
+    assert float(jnp.exp(state.params.log_alpha)) < 0.5 * config.init_alpha
+    assert int(state.iteration) == config.num_chunks * config.chunk_iterations
+    assert int(state.buffer.size) == min(config.prefill_iterations * 4 + int(state.iteration) * 4,
+                                         config.buffer_size)
+
+
+def test_bandit_critic_learns_the_reward(bandit_run):
+    _, (state, _) = bandit_run
+    # Q(s, a*) = r(a*) = 0 exactly in expectation; both twins, and the Polyak targets too.
+    actions = np.array([A_STAR, [0.3, -0.1], [0.0, 0.0], [0.7, -0.5]])
+    obs = jnp.ones((len(actions), 1))
+    q = np.asarray(critic_apply(state.params.critic, obs, jnp.asarray(actions, jnp.float32)))
+    np.testing.assert_allclose(q[:, 0], 0.0, atol=0.02)
+    np.testing.assert_allclose(q, np.broadcast_to(_reward(actions), q.shape), atol=0.04)
+    q_target = np.asarray(critic_apply(state.params.target_critic, obs[:1],
+                                       jnp.asarray(actions[:1], jnp.float32)))
+    np.testing.assert_allclose(q_target, 0.0, atol=0.05)
+
+
+def test_truncated_transitions_never_train_the_critic():
+    """Every step of this bandit ends by timeout, so every stored transition has s' from the next
+    episode and is left out of the critic loss: the critic stays at its initialisation (Adam with
+    zero gradients from the start does not move), while the actor and temperature still learn."""
+    config = make_config(**{**CONFIG, "total_steps": 256 + 4 * 50, "chunk_iterations": 50})
+    trainer = make_trainer(config, Bandit(truncate=True))
+    hyper = config.hyper()
+    state0 = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(1), hyper)
+    assert float(jnp.min(state0.buffer.data["truncated"][: int(state0.buffer.size)])) == 1.0
+    assert float(jnp.max(state0.buffer.data["terminated"])) == 0.0
+    state, metrics = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)(state0, hyper)
+    assert float(metrics["critic_loss"]) == 0.0
+    for a, b in zip(jax.tree_util.tree_leaves(state.params.critic),
+                    jax.tree_util.tree_leaves(state0.params.critic)):
+        np.testing.assert_array_equal(a, b)
+    moved = [not np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(state.params.actor),
+                                                      jax.tree_util.tree_leaves(state0.params.actor))]
+    assert all(moved)
+    assert float(state.params.log_alpha) != float(state0.params.log_alpha)
+
+
+# ------------------------------------------------------------------------------ unit: _transition
+def _state(obs, reward, done, info):
+    return State(pipeline_state=None, obs=jnp.asarray(obs, jnp.float32),
+                 reward=jnp.asarray(reward, jnp.float32), done=jnp.asarray(done, jnp.float32),
+                 metrics={}, info=info)
+
+
+def test_transition_splits_done_into_terminated_and_truncated():
+    before = _state(np.zeros((4, 2)), np.zeros(4), np.zeros(4), {})
+    # done, truncation: running / goal or collision / timeout / (truncation flag while running)
+    done = np.array([0.0, 1.0, 1.0, 0.0])
+    trunc = np.array([0.0, 0.0, 1.0, 1.0])
+    after = _state(np.ones((4, 2)), np.arange(4), done, {"truncation": jnp.asarray(trunc)})
+    t = _transition(before, jnp.zeros((4, 2)), after)
+    np.testing.assert_array_equal(t["terminated"], [0, 1, 0, 0])
+    np.testing.assert_array_equal(t["truncated"], [0, 0, 1, 0])
+    np.testing.assert_array_equal(t["reward"], np.arange(4))
+    np.testing.assert_array_equal(t["next_obs"], np.ones((4, 2)))
+    np.testing.assert_array_equal(t["obs"], np.zeros((4, 2)))
+    # An env without info["truncation"]: every end is terminal.
+    t = _transition(before, jnp.zeros((4, 2)), _state(np.ones((4, 2)), np.zeros(4), done, {}))
+    np.testing.assert_array_equal(t["terminated"], done)
+    np.testing.assert_array_equal(t["truncated"], 0)
+
+
+def test_nav_env_timeout_is_a_truncation():
+    import envs
+
+    env = envs.make("a", time_limit=1.0, episode_pairs=64)  # 5 steps at dt = 0.2
+    assert env.config.max_steps == 5
+    reset = jax.jit(env.reset, compiler_options=FAST_COMPILE)
+    step = jax.jit(env.step, compiler_options=FAST_COMPILE)
+    state = reset(jax.random.PRNGKey(0))
+    still = jnp.array([-1.0, 0.0])  # v = 0, w = 0: the robot stands still, nothing ends early
+    for k in range(5):
+        nxt = step(state, still)
+        t = _transition(state, still, nxt)
+        if k < 4:
+            assert float(nxt.done) == 0.0 and float(t["terminated"]) == 0.0
+        state = nxt
+    assert float(nxt.done) == 1.0
+    assert float(t["truncated"]) == 1.0 and float(t["terminated"]) == 0.0
+
+
+# ------------------------------------------------------------------------------ unit: sac_update
+OBS, ACT = 3, 2
+
+
+@pytest.fixture(scope="module")
+def sac_setup():
+    config = make_config(hidden=(16, 16), gamma=0.9)
+    agent = gaussian_agent(OBS, ACT, config.hidden)
+    hyper = config.hyper()
+    @jax.jit
+    def init(key):
+        params, opt = sac_init(key, agent, OBS, ACT, config.hidden, hyper)
+        # Targets differ from the critics, so that the bootstrap is not Q(s', .) of the same net.
+        return params._replace(target_critic=jax.tree_util.tree_map(
+            lambda x: x * 1.3 + 0.05, params.target_critic)), opt
+
+    params, opt = init(jax.random.PRNGKey(0))
+    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -float(ACT)),
+                     compiler_options=FAST_COMPILE)
+    return params, opt, update, hyper, agent
+
+
+q_of = jax.jit(critic_apply)
+
+
+def _batch(key, n, terminated, truncated, reward=None):
+    k = jax.random.split(key, 4)
+    return {"obs": jax.random.normal(k[0], (n, OBS)),
+            "action": jax.random.uniform(k[1], (n, ACT), minval=-1, maxval=1),
+            "reward": jax.random.normal(k[2], (n,)) if reward is None else jnp.asarray(reward),
+            "next_obs": jax.random.normal(k[3], (n, OBS)),
+            "terminated": jnp.asarray(terminated, jnp.float32),
+            "truncated": jnp.asarray(truncated, jnp.float32)}
+
+
+def test_all_truncated_batch_leaves_the_critic_unchanged(sac_setup):
+    params, opt, update, _, _ = sac_setup
+    batch = _batch(jax.random.PRNGKey(1), 8, np.zeros(8), np.ones(8), reward=1e6 * np.ones(8))
+    new, new_opt, diag = update(params, opt, batch, jax.random.PRNGKey(2))
+    assert float(diag["critic_loss"]) == 0.0
+    for a, b in zip(jax.tree_util.tree_leaves(new.critic), jax.tree_util.tree_leaves(params.critic)):
+        np.testing.assert_array_equal(a, b)
+    assert int(new_opt.critic.step) == 1
+    assert not np.array_equal(new.actor[0]["w"], params.actor[0]["w"])  # the actor still learns
+
+
+def test_truncated_transitions_are_left_out_of_the_critic_loss(sac_setup):
+    params, opt, update, _, _ = sac_setup
+    kept = _batch(jax.random.PRNGKey(3), 4, np.ones(4), np.zeros(4))
+    junk = _batch(jax.random.PRNGKey(4), 4, np.zeros(4), np.ones(4), reward=1e6 * np.ones(4))
+    mixed = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), kept, junk)
+    new_mixed, _, d_mixed = update(params, opt, mixed, jax.random.PRNGKey(5))
+    new_kept, _, d_kept = update(params, opt, kept, jax.random.PRNGKey(5))
+    # The kept half is terminal, so its targets do not depend on the sampled next actions.
+    assert float(d_mixed["critic_loss"]) == pytest.approx(float(d_kept["critic_loss"]), rel=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(new_mixed.critic),
+                    jax.tree_util.tree_leaves(new_kept.critic)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
+
+def test_terminal_target_is_the_reward(sac_setup):
+    params, opt, update, _, _ = sac_setup
+    batch = _batch(jax.random.PRNGKey(6), 16, np.ones(16), np.zeros(16))
+    _, _, diag = update(params, opt, batch, jax.random.PRNGKey(7))
+    q = np.asarray(q_of(params.critic, batch["obs"], batch["action"]), np.float64)
+    expected = np.mean(np.sum((q - np.asarray(batch["reward"])[None]) ** 2, axis=0))
+    assert float(diag["critic_loss"]) == pytest.approx(expected, rel=1e-5)
+    # ... whatever the next observation.
+    other = dict(batch, next_obs=100.0 * batch["next_obs"])
+    _, _, diag2 = update(params, opt, other, jax.random.PRNGKey(7))
+    assert float(diag2["critic_loss"]) == pytest.approx(float(diag["critic_loss"]), rel=1e-6)
+
+
+def test_nonterminal_target_bootstraps_with_the_soft_value(sac_setup):
+    """Neither terminated nor truncated (a mid-episode step, or a timeout whose s' is still the
+    same episode): y = r + gamma (min Q'(s', a') - alpha log pi(a'|s'))."""
+    params, opt, update, hyper, agent = sac_setup
+    batch = _batch(jax.random.PRNGKey(8), 16, np.zeros(16), np.zeros(16))
+    key = jax.random.PRNGKey(9)
+    _, _, diag = update(params, opt, batch, key)
+    k_next, _ = jax.random.split(key)
+    a_next, logp_next = jax.jit(agent.sample)(params.actor, batch["next_obs"], k_next, hyper)
+    q_next = np.min(np.asarray(q_of(params.target_critic, batch["next_obs"], a_next)), axis=0)
+    alpha = float(np.exp(params.log_alpha))
+    y = np.asarray(batch["reward"]) + 0.9 * (q_next - alpha * np.asarray(logp_next))
+    q = np.asarray(q_of(params.critic, batch["obs"], batch["action"]))
+    expected = np.mean(np.sum((q - y[None]) ** 2, axis=0))
+    assert float(diag["critic_loss"]) == pytest.approx(expected, rel=1e-5)
+    # Marking the same batch terminal changes the loss: the bootstrap is really there.
+    terminal = dict(batch, terminated=jnp.ones(16))
+    _, _, diag_t = update(params, opt, terminal, key)
+    assert abs(float(diag_t["critic_loss"]) - float(diag["critic_loss"])) > 1e-3
