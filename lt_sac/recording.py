@@ -292,7 +292,8 @@ class McapRecorder(_McapFile):
     def for_env(cls, env: Any, path: PathLike, **options: Any) -> "McapRecorder":
         """A recorder for ``env`` (a ``NavEnv``); ``options`` override the keyword arguments."""
         cfg = env.config
-        defaults = dict(angles=np.asarray(env.angles), arena_half=float(np.asarray(env.scenes.half).ravel()[0]),
+        defaults = dict(angles=np.asarray(env.angles),
+                        arena_half=float(np.asarray(env.scenes.half).ravel()[0]),
                         robot_radius=cfg.robot_radius, goal_radius=cfg.goal_radius,
                         metadata={"scenario": cfg.scenario, "n_beams": cfg.n_beams,
                                   "range_max": cfg.range_max})
@@ -465,7 +466,7 @@ def _rollout_fn(env: Any, act: Callable, n_steps: int) -> Callable:
 
         def body(carry, _):
             state, ep_len, key = carry
-            tel = env.telemetry(env.step(state, act(params, state.obs[None], hyper)[0]))
+            tel = env.telemetry(state)
             tel.pop("angles", None)  # constant: env.angles
             action = act(params, state.obs[None], hyper)[0]
             nxt = env.step(state, action)
@@ -584,8 +585,9 @@ def iter_messages(path: PathLike, allow_truncated: bool = True) -> Iterator[Reco
                 # last flush) when the file has no closing magic; corruption when it has.
                 if isinstance(e, EndOfFile) or f.tell() >= size:
                     if finished or not allow_truncated:
+                        why = "" if finished else "; its writer did not finish"
                         raise ValueError(f"{p}: truncated or corrupt MCAP file (it ends inside a "
-                                         f"record{'' if finished else '; no summary: its writer did not finish'})") from e
+                                         f"record{why})") from e
                     return
                 raise ValueError(f"{p}: corrupt MCAP file ({type(e).__name__}: {e})") from e
             if isinstance(record, Schema):
