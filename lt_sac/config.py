@@ -70,6 +70,8 @@ class TrainConfig:
     eval_every: int = 2
     """Chunks between deterministic evaluations (0: only at the end)."""
     eval_trials: int = 100
+    record_episodes: int = 2
+    """Deterministic episodes of the first run recorded to episodes.mcap at the end (0: none)."""
     checkpoint_every: int = 1
     """Chunks between checkpoints."""
 
@@ -91,7 +93,7 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} = {value!r} must be an integer >= 1")
-        for name in ("learning_starts", "eval_every"):
+        for name in ("learning_starts", "eval_every", "record_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 0")
         if self.episodes is not None and self.episodes < 1:

@@ -1,5 +1,7 @@
 """Evaluation: tests of a deterministic policy, UEM scoring of run folders, and the CLI
-``python -m lt_sac.evaluate RUN_DIR [RUN_DIR ...] [--trials N] [--record FILE.mcap] [--plot DIR]``.
+``python -m lt_sac.evaluate RUN_DIR [RUN_DIR ...] [--trials N] [--record FILE.mcap] [--plot DIR]``
+(``--record`` writes a few deterministic episodes of the first run to MCAP; ``--plot`` writes
+training curves, UEM bars and, with ``--record``, the recorded trajectories).
 
 - Success test: N trials (default 100), each one env reset with its own key (random start and
   goal), stepped with the deterministic action until its first episode ends (goal, collision,
@@ -139,8 +141,9 @@ def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345) -> d
         cfg = dataclasses.replace(config, env=tuple(config.env) + extra)
         run = Run(cfg, runs)
         state, _ = load_checkpoint(run_dir / CHECKPOINT, run.template)
-        run.compile(jax.device_put(state, run.sharding))
-        tests[test] = (run, run.evaluate(state, seed))
+        state = jax.device_put(state, run.sharding)
+        run.compile(state, training=False)
+        tests[test] = (run, run.evaluate(state, seed), state)
     env = tests["success"][0].trainer.env
     dt = env.config.dt if hasattr(env, "config") else 1.0
     for i, r in enumerate(runs):
@@ -163,7 +166,29 @@ def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345) -> d
         report["runs"].append({**r, "success_test": success, "path_test": path,
                                "convergence_episode": e_s, "converged": converged,
                                "final_return": ret, "uem": score})
+    report["_success_run"] = tests["success"][0], tests["success"][2]
     return report
+
+
+def record_policy(trainer: Any, params: Any, hyper: Any, path: str | Path, episodes: int = 3,
+                  run_index: int = 0, seed: int = 777) -> dict[str, np.ndarray]:
+    """Record ``episodes`` deterministic episodes of run ``run_index`` of a sweep (``params`` and
+    ``hyper`` with a leading sweep axis) to the MCAP file ``path``; returns the rollout arrays."""
+    from lt_sac.recording import record_rollout
+
+    pick = lambda tree: jax.tree_util.tree_map(lambda x: jnp.asarray(x)[run_index], tree)
+    return record_rollout(trainer.env, trainer.agent.act, pick(params.actor), pick(hyper),
+                          jax.random.PRNGKey(seed), episodes, path)
+
+
+def plot_rollout(trainer: Any, data: dict[str, np.ndarray], path: str | Path) -> Path:
+    """Figure 8: the recorded episodes' paths over the arena."""
+    from lt_sac.plots import plot_trajectories
+
+    episodes = np.unique(data["episode"])
+    poses = [data["pose"][data["episode"] == e] for e in episodes]
+    goals = [data["goal"][data["episode"] == e][0] for e in episodes]
+    return plot_trajectories(trainer.env, poses, path, goals)
 
 
 def table_rows(reports: Sequence[dict]) -> list[dict[str, Any]]:
@@ -213,6 +238,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         reports = [evaluate_run(d, args.trials) for d in args.run_dirs]
     except ValueError as e:
         p.error(str(e))
+    first_run, first_state = reports[0]["_success_run"]
+    reports = [{k: v for k, v in r.items() if k != "_success_run"} for r in reports]
     rows = table_rows(reports)
     print(markdown_table(rows))
     out = Path(args.json) if args.json else Path(args.run_dirs[0]) / "evaluation.json"
@@ -222,11 +249,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     write_atomic(out, (json.dumps(strict_json({"rows": rows, "reports": reports}), indent=2)
                        + "\n").encode())
     print(f"report: {out}")
+    data = None
+    if args.record:
+        data = record_policy(first_run.trainer, first_state.params, first_run.hyper, args.record)
+        print(f"recording: {args.record}")
     if args.plot:
         from lt_sac.plots import plot_training_curves, plot_uem_bars
 
         plot_training_curves(args.run_dirs, Path(args.plot) / "training_curves.png")
         plot_uem_bars(rows, Path(args.plot) / "uem.png")
+        if data is not None:
+            plot_rollout(first_run.trainer, data, Path(args.plot) / "trajectories.png")
     return 0
 
 

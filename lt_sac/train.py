@@ -4,7 +4,8 @@ With no options it trains scenario (a) with the ``fast`` preset. Every run of a 
 times every combination of ``--sweep`` values) is one element of a vmapped axis, sharded over all
 JAX devices, compiled once. The run folder holds ``config.json``, ``metrics.jsonl`` (a line per
 chunk, each metric a list over runs), ``checkpoint.npz`` (the whole training carry, so
-``--resume`` continues bit for bit) and ``summary.json``. Bad input exits with status 2 and a
+``--resume`` continues bit for bit), ``summary.json`` (a final deterministic evaluation),
+``episodes.mcap`` (a few recorded evaluation episodes, Foxglove-ready) and ``metrics.mcap``. Bad input exits with status 2 and a
 message before anything compiles; a non-finite loss stops the run with status 3, keeping the last
 good checkpoint.
 """
@@ -28,6 +29,7 @@ from lt_sac.fusion import OBSERVATION_FIELDS, TRANSFER_ALGOS, pretrained_observa
 
 CACHE_ENV = "LT_SAC_CACHE_DIR"
 CHECKPOINT, CONFIG, METRICS, SUMMARY = "checkpoint.npz", "config.json", "metrics.jsonl", "summary.json"
+EPISODES, TRAINING_MCAP = "episodes.mcap", "metrics.mcap"
 
 
 class UsageError(ValueError):
@@ -186,11 +188,13 @@ class Run:
         self._evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
         self.template = jax.eval_shape(self.init, self.keys, self.hyper)
 
-    def compile(self, state) -> None:
-        """Compile the chunk and the evaluation ahead of time, so chunk timings exclude compiles."""
+    def compile(self, state, training: bool = True) -> None:
+        """Compile the evaluation (and the training chunk) ahead of time, so that chunk timings
+        exclude compiles."""
         import jax
 
-        self.chunk = self.chunk.lower(state, self.hyper).compile()
+        if training:
+            self.chunk = self.chunk.lower(state, self.hyper).compile()
         self._evaluate = self._evaluate.lower(state.params, self.hyper, jax.random.PRNGKey(0)).compile()
 
     def evaluate(self, state, key_int: int) -> dict[str, np.ndarray]:
@@ -218,7 +222,14 @@ def eval_summary(result: dict[str, np.ndarray], dt: float) -> dict[str, list]:
 
     per_run = [summarize_trials({k: v[i] for k, v in result.items()}, dt)
                for i in range(len(result["outcome"]))]
-    return {f"eval_{k}": [r[k] for r in per_run] for k in per_run[0] if k != "trials"}
+    out = {}
+    for k in per_run[0]:
+        if k.endswith("_ci95"):  # flat lists, one number per run, for metrics files and plots
+            out[f"eval_{k}_low"] = [r[k][0] for r in per_run]
+            out[f"eval_{k}_high"] = [r[k][1] for r in per_run]
+        elif k != "trials":
+            out[f"eval_{k}"] = [r[k] for r in per_run]
+    return out
 
 
 def _read_metrics(path: Path, before_chunk: int) -> list[dict]:
@@ -340,6 +351,13 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     if status == "finished":
         summary.update(eval_summary(run.evaluate(state, 99_999), run.dt))
         summary["eval_trials"] = config.eval_trials
+        if config.record_episodes:
+            from lt_sac.evaluate import record_policy
+            from lt_sac.recording import write_training
+
+            record_policy(run.trainer, state.params, run.hyper, run_dir / EPISODES,
+                          config.record_episodes)
+            write_training(lines, run_dir / TRAINING_MCAP)
     _write_json(run_dir / SUMMARY, summary)
     return summary
 
