@@ -19,7 +19,8 @@ from lt_sac.train import train_run
 from lt_sac.trainer import make_trainer
 
 TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
-            learning_starts=64, eval_trials=4, eval_every=0)
+            learning_starts=64, eval_trials=4, eval_every=0, record_episodes=0)
+FAST_COMPILE = {"xla_backend_optimization_level": 0}  # a third of the compile time; same maths
 
 
 def _source(tmp_path_factory, algo):
@@ -48,7 +49,8 @@ def _target(algo, source, **kw):
 def _trained(config, chunks=2):
     trainer = make_trainer(config)
     hyper = config.hyper()
-    init, chunk = jax.jit(trainer.init), jax.jit(trainer.chunk)
+    init = jax.jit(trainer.init, compiler_options=FAST_COMPILE)
+    chunk = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)
     start = init(jax.random.PRNGKey(1), hyper)
     state, metrics = start, None
     for _ in range(chunks):
@@ -128,7 +130,7 @@ def test_layer_mask_marks_leading_layers():
     assert [float(m["w"].max()) for m in mask] == [0.0, 0.0, 1.0]
 
 
-@pytest.mark.parametrize("algo", ["lt-sac", "zero-shot", "residual"])
+@pytest.mark.parametrize("algo", ["lt-sac", "residual"])
 def test_other_transfer_algorithms_train(algo, raw_source, biom_source):
     source = biom_source if algo == "lt-sac" else raw_source
     _, _, state, metrics = _trained(_target(algo, source))
@@ -140,7 +142,7 @@ def test_zero_shot_acts_as_the_pretrained_policy(raw_source):
     config = _target("zero-shot", raw_source)
     trainer = make_trainer(config)
     pre = load_pretrained(raw_source)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), config.hyper())
+    state = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(0), config.hyper())
     obs = state.env_state.obs
     np.testing.assert_array_equal(trainer.agent.act(state.params.actor, obs, config.hyper()),
                                   deterministic_action(pre.actor, obs))

@@ -112,6 +112,17 @@ def tiny_run(tmp_path_factory):
     return run_dir
 
 
+def test_every_run_ends_with_recorded_episodes(tiny_run):
+    from lt_sac.recording import read
+
+    episodes = read(tiny_run / "episodes.mcap")
+    done = episodes["/metrics"]["done"] == 1
+    assert done.sum() == 2 and {"/tf", "/scan", "/scene", "/trajectory"} <= set(episodes)
+    training = read(tiny_run / "metrics.mcap")["/training"]
+    lines = (tiny_run / "metrics.jsonl").read_text().splitlines()
+    assert len(training["chunk"]) == len(lines) == 3
+
+
 def test_evaluate_cli_reports_and_plots(tiny_run, tmp_path):
     out = subprocess.run([sys.executable, "-m", "lt_sac.evaluate", str(tiny_run), "--trials", "8",
                           "--plot", str(tmp_path / "plots"), "--json", str(tmp_path / "r.json")],

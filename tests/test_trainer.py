@@ -34,7 +34,8 @@ REPO = Path(__file__).resolve().parents[1]
 # 3 chunks of 25 iterations after 16 prefill iterations, 4 envs, 16-wide nets: a few seconds of
 # running, so the cost is the compiles.
 TINY = dict(hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=512, learning_starts=64,
-            chunk_iterations=25, total_steps=364, eval_trials=4, eval_every=2, seeds=2)
+            chunk_iterations=25, total_steps=364, eval_trials=4, eval_every=2, seeds=2,
+            record_episodes=0)
 SWEEP = {"lr": [1e-3, 3e-3]}  # with seeds=2: runs (0, 1e-3), (1, 1e-3), (0, 3e-3), (1, 3e-3)
 TIMING_KEYS = {"wall_time", "env_steps_per_s", "updates_per_s"}
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
@@ -259,7 +260,7 @@ class NanBandit(Env):
 def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
     config = make_config(hidden=(8, 8), num_envs=2, batch_size=16, buffer_size=256,
                          learning_starts=8, chunk_iterations=10, total_steps=8 + 2 * 10 * 3,
-                         eval_every=0, eval_trials=2)
+                         eval_every=0, eval_trials=2, record_episodes=0)
     assert config.prefill_iterations == 4 and config.num_chunks == 3
     # Chunk 0 covers env steps 5-14 of each env, chunk 1 steps 15-24: NaN rewards from step 18.
     real = make_trainer
