@@ -1,5 +1,6 @@
 """Policy transfer (lt_sac.fusion): the FPTM blend, the clamp, frozen pretrained parameters, the
 FT-SAC / F-SAC initialisations, compatibility errors, and every transfer algorithm training."""
+import json
 import subprocess
 import sys
 
@@ -15,7 +16,8 @@ from lt_sac.fusion import (check_compatible, fusion_agent, fusion_weights, layer
                            load_pretrained)
 from lt_sac.nn import mlp_init
 from lt_sac.policy import deterministic_action
-from lt_sac.train import train_run
+from lt_sac.checkpoint import save_checkpoint
+from lt_sac.train import CHECKPOINT, CONFIG
 from lt_sac.trainer import make_trainer
 
 TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
@@ -24,10 +26,17 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0}  # a third of the compile t
 
 
 def _source(tmp_path_factory, algo):
+    """A run folder as ``python -m lt_sac.train`` writes it (one run, its initial carry): the
+    tests need the format and the networks, not a trained policy."""
     run_dir = tmp_path_factory.mktemp(f"src-{algo}")
     config = make_config("fast", algo=algo, total_steps=64 + 2 * 80, **TINY)
-    summary = train_run(config, {}, run_dir, progress=False)
-    assert summary["status"] == "finished"
+    trainer = make_trainer(config)
+    init = jax.jit(jax.vmap(trainer.init), compiler_options=FAST_COMPILE)
+    hyper = jax.tree_util.tree_map(lambda x: x[None], config.hyper())
+    state = init(jax.random.PRNGKey(0)[None], hyper)
+    save_checkpoint(run_dir / CHECKPOINT, jax.device_get(state), {"chunk": 0, "env_steps": 0})
+    (run_dir / CONFIG).write_text(json.dumps({"config": config.to_dict(), "sweep": {},
+                                              "runs": [{"seed": 0}]}))
     return run_dir
 
 
