@@ -179,9 +179,10 @@ class NavEnv(Env):
                        angular_velocity=vel[1].astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
                           stepped.episode_return.astype(f32), step)
-        # Keep keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) store in info.
+        # Keep keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) store in info/metrics.
         return State(pipeline_state=next_sim, obs=obs, reward=rew.astype(f32),
-                     done=done.astype(f32), metrics=metrics, info={**state.info, **info})
+                     done=done.astype(f32), metrics={**state.metrics, **metrics},
+                     info={**state.info, **info})
 
     def scene(self, sim: SimState) -> Scene:
         """The ``Scene`` of ``sim``'s episode (an unbatched ``sim``)."""

@@ -1,0 +1,359 @@
+"""Learning speed: wall-clock (compile included) and env steps to 0.9 success, from scratch.
+
+Every run is a fresh Python process (``--worker``), started one at a time, so that no run reuses
+another's compiled code and no two runs share the CPU; the JAX persistent compilation cache is
+switched off in the worker (``jax_enable_compilation_cache = False``, no cache dir; the CLI's
+``LT_SAC_CACHE_DIR`` / ``~/.cache/lt_sac/jax`` cache is never enabled here), so "compile
+included" means every compile of the run is paid inside its wall-clock.
+
+A run: ``lt_sac.trainer.make_trainer(config)``; ``init`` and ``chunk`` jitted (``chunk`` donates
+the training state), compiled ahead of time; then chunks from a host loop until the run's
+wall-clock budget is spent. After every chunk the deterministic policy is evaluated with
+``lt_sac.evaluate.run_trials`` (``--eval-trials`` trials, 100 by default, eval key
+``10_000 + chunk`` as in ``lt_sac.train``); success = share of trials whose outcome is the goal.
+The clock starts before ``make_trainer`` (imports excluded, reported apart) and includes the
+compiles of init, chunk and evaluation, the prefill, every chunk and every evaluation; the
+training-only seconds (chunks) are reported too. Env steps count the prefill
+(``learning_starts``) and every env of every iteration (``num_envs`` per iteration); updates are
+``chunk_iterations x updates_per_iteration`` per chunk.
+
+Runs (budgets are flags):
+
+- (a), ``fast`` preset, seeds 0, 1, 2 one at a time, each a ``--budget-a`` (300 s) run: the
+  time / env steps / updates at the first evaluation with success >= 0.9, and whether it held:
+  the minimum eval success over the evaluations after that one.
+- (a), ``fast`` preset, 8 seeds vmapped in one compile (``jax.vmap`` over keys of
+  ``trainer.init`` / ``trainer.chunk`` / the evaluation), one ``--budget-a`` run: the same per seed
+  (wall-clock of the shared run), and when all 8 had reached 0.9.
+- (c) and (f), ``fast`` preset, seed 0: best eval success within ``--budget-cf`` (180 s) each.
+- (a), ``paper`` preset (256 x 2, lr 1e-4, one env, reward as written), seed 0: best eval success
+  within ``--budget-paper`` (300 s); its chunks are 5,000 iterations (``--paper-chunk``).
+
+A chunk that starts before the budget runs to its end, so runs end up to one chunk (plus its
+evaluation) after the budget; every run does at least one chunk, even when compiling took the
+whole budget. The machine's 1-min load average and the process's CPU share
+(CPU-seconds per wall second) are recorded per run: other work on the CPUs slows every figure.
+
+    /work/venv/bin/python benchmarks/learning.py            # full: ~32 min on 2 cores
+    /work/venv/bin/python benchmarks/learning.py --quick    # tiny budgets, ~5 min (compiles dominate)
+    /work/venv/bin/python benchmarks/learning.py --runs a_seeds,cf --budget-a 120
+
+Output: a table on stdout, JSON at ``benchmarks/results/learning.json`` (``--out``), the
+per-chunk history of every run included.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+T_PROCESS = time.perf_counter()
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+DEFAULT_OUT = ROOT / "benchmarks" / "results" / "learning.json"
+THRESHOLD = 0.9
+RUN_GROUPS = ("a_seeds", "a_vmap", "cf", "paper")
+FULL = dict(budget_a=300.0, budget_cf=180.0, budget_paper=300.0, seeds=3, vmap_seeds=8,
+            eval_trials=100, paper_chunk=None, fast_chunk=None)
+QUICK = dict(budget_a=25.0, budget_cf=15.0, budget_paper=30.0, seeds=1, vmap_seeds=2,
+             eval_trials=20, paper_chunk=300, fast_chunk=200)
+
+
+# ------------------------------------------------------------------------------------ worker
+def worker(spec: dict) -> dict:
+    """One run in this (fresh) process; ``spec`` from ``plan``."""
+    import jax
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    jax.config.update("jax_compilation_cache_dir", None)
+    import jax.numpy as jnp
+    import numpy as np
+
+    from lt_sac.config import make_config
+    from lt_sac.evaluate import run_trials
+    from lt_sac.trainer import OUTCOME_NAMES, make_trainer
+
+    import_s = time.perf_counter() - T_PROCESS
+    overrides = dict(scenario=spec["scenario"], seed=spec["seed"], eval_trials=spec["eval_trials"],
+                     total_steps=10 ** 9)
+    if spec.get("chunk_iterations"):
+        overrides["chunk_iterations"] = spec["chunk_iterations"]
+    cfg = make_config(spec["preset"], **overrides)
+    n_seeds = spec["vmap_seeds"]
+    budget = spec["budget_s"]
+    load0, cpu0 = os.getloadavg()[0], time.process_time()
+    t0 = time.perf_counter()
+
+    trainer = make_trainer(cfg)
+    hyper = cfg.hyper()
+    max_steps = trainer.env.config.max_steps
+
+    def evaluate(params, key):
+        return run_trials(trainer.env, trainer.agent.act, params.actor, hyper, key,
+                          cfg.eval_trials, max_steps)["outcome"]
+
+    if n_seeds:
+        keys = jnp.stack([jax.random.PRNGKey(cfg.seed + i) for i in range(n_seeds)])
+        init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None)))
+        chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)), donate_argnums=0)
+        ev = jax.jit(jax.vmap(evaluate, in_axes=(0, None)))
+    else:
+        keys = jax.random.PRNGKey(cfg.seed)
+        init = jax.jit(trainer.init)
+        chunk = jax.jit(trainer.chunk, donate_argnums=0)
+        ev = jax.jit(evaluate)
+
+    tc = time.perf_counter()
+    init_c = init.lower(keys, hyper).compile()
+    compile_init_s = time.perf_counter() - tc
+    tp = time.perf_counter()
+    state = jax.block_until_ready(init_c(keys, hyper))
+    prefill_s = time.perf_counter() - tp
+    tc = time.perf_counter()
+    chunk_c = chunk.lower(state, hyper).compile()
+    ev_c = ev.lower(state.params, jax.random.PRNGKey(0)).compile()
+    compile_s = compile_init_s + time.perf_counter() - tc
+
+    env_steps = cfg.prefill_iterations * cfg.num_envs
+    history, train_s, eval_s = [], 0.0, 0.0
+    c = 0
+    while c == 0 or time.perf_counter() - t0 < budget:  # at least one chunk
+        tk = time.perf_counter()
+        state, m = chunk_c(state, hyper)
+        m = jax.tree_util.tree_map(np.asarray, m)  # blocks
+        dt = time.perf_counter() - tk
+        train_s += dt
+        env_steps += cfg.steps_per_chunk
+        te = time.perf_counter()
+        outcome = np.asarray(ev_c(state.params, jax.random.PRNGKey(10_000 + c)))
+        eval_s += time.perf_counter() - te
+        outcome = outcome.reshape(-1, cfg.eval_trials)  # (seeds or 1, trials)
+        success = (outcome == 1).mean(-1)
+        finite = all(np.isfinite(m[k]).all() for k in ("critic_loss", "actor_loss"))
+        row = dict(chunk=c, env_steps=env_steps,
+                   updates=(c + 1) * cfg.chunk_iterations * cfg.updates_per_iteration,
+                   wall_s=round(time.perf_counter() - t0, 3), train_s=round(train_s, 3),
+                   chunk_s=round(dt, 3), eval_success=success.round(4).tolist(),
+                   eval_outcomes={name: (outcome == code).mean(-1).round(4).tolist()
+                                  for code, name in enumerate(OUTCOME_NAMES, 1)},
+                   train_episodes=np.asarray(m["episodes"]).reshape(-1).tolist(),
+                   train_success=np.asarray(m.get("success", 0)).reshape(-1).tolist(),
+                   finite=bool(finite))
+        history.append(row)
+        print(f"[{spec['name']}] chunk {c} env_steps {env_steps} wall {row['wall_s']:.1f}s "
+              f"(chunk {dt:.2f}s) eval success {' '.join(f'{s:.2f}' for s in success)}",
+              flush=True)
+        c += 1
+        if not finite:
+            break
+    wall = time.perf_counter() - t0
+    return dict(spec=spec, import_s=import_s, compile_s=compile_s, compile_init_s=compile_init_s,
+                prefill_s=prefill_s, train_s=train_s, eval_s=eval_s, wall_s=wall, chunks=c,
+                env_steps=env_steps, updates_per_s=(c * cfg.chunk_iterations * cfg.updates_per_iteration
+                                                    * max(n_seeds, 1) / train_s) if train_s else None,
+                cpu_share=(time.process_time() - cpu0) / wall, loadavg_1min=[load0, os.getloadavg()[0]],
+                config=cfg.to_dict(), history=history, summary=summarise(history, max(n_seeds, 1)))
+
+
+def summarise(history: list, n: int) -> dict:
+    """Per seed: first evaluation at >= THRESHOLD (wall, env steps, updates), min success after
+    it, best success; plus when every seed had reached it."""
+    per = []
+    for i in range(n):
+        succ = [h["eval_success"][i] for h in history]
+        first = next((j for j, s in enumerate(succ) if s >= THRESHOLD), None)
+        rest = succ[first + 1:] if first is not None else []
+        per.append(dict(
+            seed_index=i, best_success=max(succ) if succ else None,
+            final_success=succ[-1] if succ else None,
+            reached=first is not None,
+            wall_s_to_threshold=history[first]["wall_s"] if first is not None else None,
+            train_s_to_threshold=history[first]["train_s"] if first is not None else None,
+            env_steps_to_threshold=history[first]["env_steps"] if first is not None else None,
+            updates_to_threshold=history[first]["updates"] if first is not None else None,
+            evals_after=len(rest), min_success_after=min(rest) if rest else None,
+            held=(min(rest) >= THRESHOLD) if rest else None))
+    out = dict(per_seed=per, threshold=THRESHOLD)
+    if per and all(p["reached"] for p in per):
+        idx = max(next(j for j, h in enumerate(history) if h["eval_success"][i] >= THRESHOLD)
+                  for i in range(n))
+        out["all_reached_wall_s"] = history[idx]["wall_s"]
+        out["all_reached_env_steps"] = history[idx]["env_steps"]
+    return out
+
+
+# ------------------------------------------------------------------------------------ parent
+def plan(args) -> list:
+    specs = []
+    base = dict(eval_trials=args.eval_trials)
+    if "a_seeds" in args.runs:
+        for s in range(args.seeds):
+            specs.append(dict(base, name=f"a-fast-seed{s}", group="a_seeds", scenario="a",
+                              preset="fast", seed=s, vmap_seeds=0, budget_s=args.budget_a,
+                              chunk_iterations=args.fast_chunk))
+    if "a_vmap" in args.runs:
+        specs.append(dict(base, name=f"a-fast-vmap{args.vmap_seeds}", group="a_vmap", scenario="a",
+                          preset="fast", seed=0, vmap_seeds=args.vmap_seeds, budget_s=args.budget_a,
+                          chunk_iterations=args.fast_chunk))
+    if "cf" in args.runs:
+        for sc in ("c", "f"):
+            specs.append(dict(base, name=f"{sc}-fast-seed0", group="cf", scenario=sc, preset="fast",
+                              seed=0, vmap_seeds=0, budget_s=args.budget_cf,
+                              chunk_iterations=args.fast_chunk))
+    if "paper" in args.runs:
+        specs.append(dict(base, name="a-paper-seed0", group="paper", scenario="a", preset="paper",
+                          seed=0, vmap_seeds=0, budget_s=args.budget_paper,
+                          chunk_iterations=args.paper_chunk))
+    return specs
+
+
+def launch(spec: dict) -> dict:
+    with tempfile.TemporaryDirectory(prefix="lt_sac_learning_") as tmp:
+        out = Path(tmp) / "result.json"
+        env = dict(os.environ)
+        env.pop("JAX_COMPILATION_CACHE_DIR", None)
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec),
+               "--worker-out", str(out)]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, env=env, stdout=None, stderr=subprocess.PIPE, text=True)
+        elapsed = time.perf_counter() - t0
+        if proc.returncode != 0 or not out.is_file():
+            tail = "\n".join(l for l in proc.stderr.splitlines() if "warp" not in l)[-3000:]
+            print(tail, file=sys.stderr, flush=True)
+            return dict(spec=spec, error=f"worker exited with status {proc.returncode}",
+                        stderr_tail=tail, process_s=elapsed)
+        res = json.loads(out.read_text())
+        res["process_s"] = elapsed
+        return res
+
+
+def print_report(result: dict) -> None:
+    m = result["meta"]
+    print()
+    print(f"learning from scratch; jax {m['jax']} on {m['device']} ({m['cpu_count']} CPUs); "
+          f"success = deterministic eval, {m['eval_trials']} trials after every chunk; persistent "
+          f"compilation cache off; wall = from make_trainer, compile included")
+    head = (f"{'run':<16} {'seed':>4} | {'t->0.9':>7} {'train':>6} {'steps->0.9':>10} {'upd->0.9':>8} "
+            f"| {'min after':>9} {'#ev':>3} {'best':>5} {'final':>5} | {'compile':>7} {'wall':>6} "
+            f"{'upd/s':>6} {'cpu':>4} {'load':>9}")
+    print(head)
+    print("-" * len(head))
+    for r in result["runs"]:
+        name = r["spec"]["name"]
+        if "error" in r:
+            print(f"{name:<16}      | error: {r['error']}")
+            continue
+        seeds = r["summary"]["per_seed"]
+        for i, p in enumerate(seeds):
+            seed = r["spec"]["seed"] + i
+            reach = p["reached"]
+            cells = (f"{p['wall_s_to_threshold']:6.1f}s {p['train_s_to_threshold']:5.1f}s "
+                     f"{p['env_steps_to_threshold']:>10,} {p['updates_to_threshold']:>8,}") if reach \
+                else f"{'never':>7} {'-':>6} {'-':>10} {'-':>8}"
+            after = "-" if p["min_success_after"] is None else f"{p['min_success_after']:.2f}"
+            ups = "-" if r["updates_per_s"] is None else f"{r['updates_per_s']:.0f}"
+            tail = (f"{r['compile_s']:6.1f}s {r['wall_s']:5.0f}s {ups:>6} "
+                    f"{r['cpu_share']:4.2f} {r['loadavg_1min'][0]:4.1f}-{r['loadavg_1min'][1]:<4.1f}") \
+                if i == 0 else ""
+            print(f"{name if i == 0 else '':<16} {seed:>4} | {cells} | {after:>9} {p['evals_after']:>3} "
+                  f"{p['best_success']:5.2f} {p['final_success']:5.2f} | {tail}")
+        if "all_reached_wall_s" in r["summary"] and len(seeds) > 1:
+            print(f"{'':<16}  all | {r['summary']['all_reached_wall_s']:6.1f}s (all {len(seeds)} seeds "
+                  f">= 0.9, {r['summary']['all_reached_env_steps']:,} env steps each)")
+    print()
+    print("t->0.9: wall-clock from make_trainer to the first eval >= 0.9 (compile, prefill, chunks "
+          "and evals included); train: chunk seconds only; min after: lowest eval success over "
+          "the later evals (#ev) of the run; upd/s: updates (all vmapped seeds) per training second;"
+          " cpu: CPU-seconds per wall second; load: 1-min load average at start-end")
+    print(f"total wall {m['wall_s']:.0f} s; JSON: {m['out']}")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="tiny budgets (explicit flags override)")
+    p.add_argument("--runs", default=",".join(RUN_GROUPS),
+                   help=f"groups to run, from {','.join(RUN_GROUPS)} (default all)")
+    p.add_argument("--budget-a", type=float, help=f"seconds per (a) run, default {FULL['budget_a']}")
+    p.add_argument("--budget-cf", type=float, help=f"seconds per (c)/(f) run, default {FULL['budget_cf']}")
+    p.add_argument("--budget-paper", type=float, help=f"seconds for the paper preset, default "
+                                                      f"{FULL['budget_paper']}")
+    p.add_argument("--seeds", type=int, help=f"one-at-a-time seeds on (a), default {FULL['seeds']}")
+    p.add_argument("--vmap-seeds", type=int, help=f"vmapped seeds on (a), default {FULL['vmap_seeds']}")
+    p.add_argument("--eval-trials", type=int, help=f"trials per evaluation, default {FULL['eval_trials']}")
+    p.add_argument("--paper-chunk", type=int, help="chunk_iterations of the paper run (default the preset's 5000)")
+    p.add_argument("--fast-chunk", type=int, help="chunk_iterations of fast runs (default the preset's 500)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON path, default {DEFAULT_OUT}")
+    p.add_argument("--worker", help=argparse.SUPPRESS)
+    p.add_argument("--worker-out", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker:
+        return args
+    base = QUICK if args.quick else FULL
+    for name, v in base.items():
+        if getattr(args, name) is None:
+            setattr(args, name, v)
+    args.runs = tuple(r.strip() for r in args.runs.split(",") if r.strip())
+    bad = sorted(set(args.runs) - set(RUN_GROUPS))
+    if bad:
+        p.error(f"--runs: unknown group(s) {bad}; allowed: {', '.join(RUN_GROUPS)}")
+    if args.seeds < 0 or args.vmap_seeds < 2 or args.eval_trials < 1:
+        p.error("--seeds must be >= 0, --vmap-seeds >= 2, --eval-trials >= 1")
+    return args
+
+
+def git_commit():
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "lt_sac", "envs"], cwd=ROOT,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return (head + ("+dirty" if dirty else "")) or None
+    except Exception:
+        return None
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.worker:
+        res = worker(json.loads(args.worker))
+        Path(args.worker_out).write_text(json.dumps(res))
+        return 0
+    import jax
+
+    t0 = time.perf_counter()
+    meta = dict(jax=jax.__version__, device=str(jax.devices()[0]), cpu_count=os.cpu_count(),
+                python=platform.python_version(), commit=git_commit(), argv=sys.argv[1:],
+                date=datetime.now(timezone.utc).isoformat(timespec="seconds"), quick=args.quick,
+                eval_trials=args.eval_trials, budgets=dict(a=args.budget_a, cf=args.budget_cf,
+                                                           paper=args.budget_paper),
+                persistent_compilation_cache="disabled in every worker process",
+                loadavg_start=list(os.getloadavg()), out=str(args.out))
+    runs = []
+    result = dict(meta=meta, runs=runs)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for spec in plan(args):
+        print(f"=== {spec['name']}: budget {spec['budget_s']:.0f}s, load {os.getloadavg()[0]:.1f}",
+              flush=True)
+        runs.append(launch(spec))
+        meta["wall_s"] = time.perf_counter() - t0
+        args.out.write_text(json.dumps(result, indent=2) + "\n")  # partial results survive a kill
+    meta["loadavg_end"] = list(os.getloadavg())
+    meta["wall_s"] = time.perf_counter() - t0
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print_report(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
