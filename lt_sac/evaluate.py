@@ -231,6 +231,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = p.parse_args(argv)
     if args.trials < 1:
         p.error(f"--trials {args.trials} must be >= 1")
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            p.error("--plot needs matplotlib: pip install 'lt-sac[plot]'")
     for d in args.run_dirs:
         if not Path(d).is_dir():
             p.error(f"run folder {d} does not exist")
