@@ -35,6 +35,11 @@ Run with an interpreter that lacks jaxmarl (or where it fails), the peer is repo
 unavailable with the reason in the table and the JSON; the run does not fail. Subsets:
 ``--envs 1024,4096 --beams 41 --scenarios b,f --steps 50``; ``--no-peer`` skips JaxNav.
 Output: a table on stdout, JSON at ``benchmarks/results/env_throughput.json`` (``--out``).
+
+Other load on the machine lowers every figure: each cell records the CPU seconds this process got
+per wall second (``cpu_share``) and the load average; cells that got under 3/4 of the cores are
+marked '~' in the table. ``--merge`` re-measures a subset into an existing JSON (the other cells are
+kept), e.g. ``--scenarios f --merge`` after a run that other processes disturbed.
 """
 from __future__ import annotations
 
@@ -100,13 +105,15 @@ def time_scan(body, carry, num_envs: int, steps: int, repeats: int, min_time: fl
     # This process's CPU seconds per wall second while timed (about the cores it got; XLA uses
     # every core for large batches, one for small ones) and the 1-min load average: other work on
     # the machine shows up as a low cpu_share at a high load.
-    cpu_share = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
+    cpu_s = time.process_time() - cpu0
+    cpu_share = cpu_s / (time.perf_counter() - wall0)
     rates = sorted(num_envs * steps / t for t in per_call)
     total_steps = num_envs * steps * (1 + calls * repeats)
     dones = float(jnp.sum(carry[-1][1]))
     return dict(steps_per_s=statistics.median(rates), steps_per_s_min=rates[0],
                 steps_per_s_max=rates[-1], seconds_per_call=statistics.median(per_call),
                 calls_per_repeat=calls, compile_s=compile_s, warmup_s=warm_s,
+                steps_per_cpu_s=num_envs * steps * calls * repeats / max(cpu_s, 1e-9),
                 cpu_share=cpu_share, loadavg_1min=(load_before, os.getloadavg()[0]),
                 episodes_done=dones, mean_episode_steps=total_steps / dones if dones else None)
 
@@ -194,6 +201,20 @@ def fmt_rate(x) -> str:
     return f"{x:.0f}"
 
 
+def contended(row: dict, cpu_count: int | None) -> bool:
+    """True where this process got under 3/4 of the cores while timed (another process ran)."""
+    share = row.get("cpu_share")
+    return share is not None and share < 0.75 * (cpu_count or 1)
+
+
+def cell(row: dict | None, cpu_count: int | None, key: str = "steps_per_s") -> str:
+    if row is None:
+        return "-"
+    if "error" in row:
+        return "error"
+    return fmt_rate(row[key]) + ("~" if contended(row, cpu_count) else "")
+
+
 def rate_of(rows, **match):
     for r in rows:
         if all(r.get(k) == v for k, v in match.items()) and "steps_per_s" in r:
@@ -255,10 +276,16 @@ def print_report(result: dict) -> None:
     ours, peer = result["ours"], result["peer"]
     meta = result["meta"]
     print()
-    print(f"env throughput, env-steps/s, median of {meta['repeats']} repeats, compile excluded; "
-          f"jax {meta['jax']} on {meta['device']} ({meta['cpu_count']} CPUs)")
+    def joined(rows, key, default):
+        vals = sorted({r.get(key, default) for r in rows})
+        return "/".join(str(v) for v in vals) if vals else str(default)
+
+    print(f"env throughput, env-steps/s, median of {joined(ours + peer.get('rows', []), 'repeats', meta['repeats'])} "
+          f"repeats, compile excluded; jax {meta['jax']} on {meta['device']} ({meta['cpu_count']} CPUs)"
+          + (f"; merged from {len(meta['merged_from']) + 1} runs" if meta.get("merged_from") else ""))
     print(f"ours: envs.NavEnv.step (auto-reset, obs '{meta['observation']}', reward "
-          f"'{meta['reward']}'), {meta['steps']} steps per scan")
+          f"'{meta['reward']}'), {joined(ours, 'steps', meta['steps'])} steps per scan; '~': the "
+          "cell got under 3/4 of the cores (other processes were running), a lower bound")
     env_cols = sorted({r["num_envs"] for r in ours})
     head = "scenario beams | " + " ".join(f"{n:>8}" for n in env_cols)
     print(head)
@@ -269,9 +296,21 @@ def print_report(result: dict) -> None:
             for n in env_cols:
                 row = next((r for r in ours if (r["scenario"], r["obs_beams"], r["num_envs"])
                             == (sc, beams, n)), None)
-                cells.append("-" if row is None else ("error" if "error" in row else
-                                                      fmt_rate(row["steps_per_s"])))
+                cells.append(cell(row, meta["cpu_count"]))
             print(f"{sc:>8} {beams:>5} | " + " ".join(f"{c:>8}" for c in cells))
+    if any(r.get("cpu_share") is not None for r in ours):
+        print("env-steps per CPU-second of this process (less sensitive to other load; the "
+              "wall-clock rate is at most this x the cores XLA used)")
+        print(head)
+        print("-" * len(head))
+        for sc in sorted({r["scenario"] for r in ours}):
+            for beams in sorted({r["obs_beams"] for r in ours}):
+                cells = []
+                for n in env_cols:
+                    row = next((r for r in ours if (r["scenario"], r["obs_beams"], r["num_envs"])
+                                == (sc, beams, n) and "steps_per_cpu_s" in r), None)
+                    cells.append("-" if row is None else fmt_rate(row["steps_per_cpu_s"]))
+                print(f"{sc:>8} {beams:>5} | " + " ".join(f"{c:>8}" for c in cells))
     for r in ours:
         if "error" in r:
             print(f"  error ({r['scenario']}, {r['obs_beams']} beams, {r['num_envs']} envs): {r['error']}")
@@ -281,7 +320,7 @@ def print_report(result: dict) -> None:
         print(f"peer JaxNav: unavailable: {peer['reason']}")
     else:
         print(f"peer JaxNav (jaxmarl {peer['jaxmarl']}), {PEER_BEAMS} beams, 1 agent, "
-              f"{meta['peer_steps']} steps per scan")
+              f"{joined(peer['rows'], 'steps', meta['peer_steps'])} steps per scan")
         pcols = sorted({r["num_envs"] for r in peer["rows"]})
         head = "mode          | " + " ".join(f"{n:>8}" for n in pcols)
         print(head)
@@ -290,8 +329,7 @@ def print_report(result: dict) -> None:
             cells = []
             for n in pcols:
                 row = next((r for r in peer["rows"] if (r["num_envs"], r["reset"]) == (n, reset)), None)
-                cells.append("-" if row is None else ("error" if "error" in row else
-                                                      fmt_rate(row["steps_per_s"])))
+                cells.append(cell(row, meta["cpu_count"]))
             print(f"{label:<13} | " + " ".join(f"{c:>8}" for c in cells))
         for r in peer["rows"]:
             if "error" in r:
@@ -359,19 +397,23 @@ def parse_args(argv=None):
     p.add_argument("--observation", default="raw", help="env observation mode (raw, biom)")
     p.add_argument("--reward", default="plain", help="env reward mode (plain, ibrm, potential)")
     p.add_argument("--no-peer", action="store_true", help="skip JaxNav")
+    p.add_argument("--peer-only", action="store_true", help="only JaxNav (with --merge: keep ours)")
     p.add_argument("--peer-envs", type=int_list, help=f"JaxNav num_envs list, default {FULL['peer_envs']}")
     p.add_argument("--peer-steps", type=int, help=f"JaxNav scan length, default {FULL['peer_steps']}")
     p.add_argument("--peer-modes", default="reset,noreset",
                    help="JaxNav steps to time: 'reset' (env.step), 'noreset' (env.step_env)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON path, default {DEFAULT_OUT}")
+    p.add_argument("--merge", action="store_true",
+                   help="keep the cells of an existing --out file that this run does not measure "
+                        "(e.g. to re-measure cells that other load disturbed)")
     args = p.parse_args(argv)
     base = QUICK if args.quick else FULL
     for name in ("envs", "beams", "steps", "repeats", "min_time", "peer_envs", "peer_steps"):
         if getattr(args, name) is None:
             setattr(args, name, base[name])
     scen = args.scenarios if args.scenarios is not None else base["scenarios"]
-    args.scenarios = tuple(s for s in scen.replace(",", "") if not s.isspace())
+    args.scenarios = () if args.peer_only else tuple(s for s in scen.replace(",", "") if not s.isspace())
     modes = tuple(m.strip() for m in args.peer_modes.split(",") if m.strip())
     if not modes or set(modes) - {"reset", "noreset"}:
         p.error(f"--peer-modes {args.peer_modes!r}: use reset, noreset or both")
@@ -383,6 +425,35 @@ def parse_args(argv=None):
     if bad:
         p.error(f"unknown scenario(s) {bad}; allowed: {', '.join(SCENARIOS)}")
     return args
+
+
+def merge_previous(old: dict, ours: list, peer: dict, meta: dict):
+    """This run's rows over ``old``'s (a result of this script): a cell measured now replaces the
+    old one; ``meta['merged_from']`` lists the runs whose cells remain."""
+    def key_ours(r):
+        return r["scenario"], r["obs_beams"], r["num_envs"]
+
+    def key_peer(r):
+        return r["num_envs"], r["reset"]
+
+    stamp = {k: old["meta"].get(k) for k in ("date", "command", "steps", "repeats", "peer_steps")}
+    now = {key_ours(r) for r in ours}
+    kept = [dict(r, run=r.get("run", stamp["date"]), steps=r.get("steps", stamp["steps"]),
+                 repeats=r.get("repeats", stamp["repeats"]))
+            for r in old.get("ours", []) if key_ours(r) not in now]
+    ours = kept + [dict(r, run=meta["date"]) for r in ours]
+    old_peer = old.get("peer", {})
+    if old_peer.get("available") and (peer.get("available") or not peer.get("rows")):
+        now = {key_peer(r) for r in peer.get("rows", [])}
+        kept = [dict(r, run=r.get("run", stamp["date"]), steps=r.get("steps", stamp["peer_steps"]),
+                     repeats=r.get("repeats", stamp["repeats"]))
+                for r in old_peer["rows"] if key_peer(r) not in now]
+        rows = kept + [dict(r, run=meta["date"]) for r in peer.get("rows", [])]
+        peer = dict(old_peer, **{k: v for k, v in peer.items() if k != "rows" and
+                                 (peer.get("available") or k not in ("available", "reason"))},
+                    rows=rows)
+    meta = dict(meta, merged_from=old["meta"].get("merged_from", []) + [stamp])
+    return ours, peer, meta
 
 
 def git_commit() -> str | None:
@@ -399,7 +470,8 @@ def git_commit() -> str | None:
 def progress(row: dict) -> str:
     return (f"{fmt_rate(row['steps_per_s']):>8} env-steps/s (min {fmt_rate(row['steps_per_s_min'])}, "
             f"max {fmt_rate(row['steps_per_s_max'])}; compile {row['compile_s']:.1f} s; "
-            f"{row['calls_per_repeat']} calls/repeat; cpu share {row['cpu_share']:.2f}, "
+            f"{row['calls_per_repeat']} calls/repeat; {fmt_rate(row['steps_per_cpu_s'])} per "
+            f"CPU-s, cpu share {row['cpu_share']:.2f}, "
             f"load {row['loadavg_1min'][0]:.1f})")
 
 
@@ -428,7 +500,8 @@ def main(argv=None) -> dict:
     for sc in args.scenarios:
         for beams in args.beams:
             for n in args.envs:
-                row = dict(scenario=sc, obs_beams=beams, num_envs=n)
+                row = dict(scenario=sc, obs_beams=beams, num_envs=n, steps=args.steps,
+                           repeats=args.repeats)
                 try:
                     row.update(bench_ours(sc, beams, n, args))
                     msg = progress(row)
@@ -450,7 +523,7 @@ def main(argv=None) -> dict:
         if JaxNav is not None:
             for reset in (m == "reset" for m in args.peer_modes):
                 for n in args.peer_envs:
-                    row = dict(num_envs=n, reset=reset)
+                    row = dict(num_envs=n, reset=reset, steps=args.peer_steps, repeats=args.repeats)
                     try:
                         row.update(bench_peer(JaxNav, n, reset, args))
                         msg = progress(row)
@@ -467,6 +540,8 @@ def main(argv=None) -> dict:
 
     meta["wall_s"] = time.perf_counter() - t_start
     meta["loadavg_end"] = os.getloadavg()
+    if args.merge and args.out.exists():
+        ours, peer, meta = merge_previous(json.loads(args.out.read_text()), ours, peer, meta)
     result = dict(meta=meta, ours=ours, peer=peer, comparison=comparisons(ours, peer),
                   targets=targets(ours, peer))
     args.out.parent.mkdir(parents=True, exist_ok=True)
