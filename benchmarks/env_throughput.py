@@ -36,9 +36,10 @@ unavailable with the reason in the table and the JSON; the run does not fail. Su
 ``--envs 1024,4096 --beams 41 --scenarios b,f --steps 50``; ``--no-peer`` skips JaxNav.
 Output: a table on stdout, JSON at ``benchmarks/results/env_throughput.json`` (``--out``).
 
-Other load on the machine lowers every figure: each cell records the CPU seconds this process got
-per wall second (``cpu_share``) and the load average; cells that got under 3/4 of the cores are
-marked '~' in the table. ``--merge`` re-measures a subset into an existing JSON (the other cells are
+Other load on the machine lowers every figure: each cell records the cores that other processes
+kept busy while it was timed (``other_cores_busy``, from /proc/stat less this process's CPU time),
+the CPU seconds this process got per wall second (``cpu_share``; about 1 where XLA runs the step on
+one thread) and the load average; cells where others kept > 0.25 core busy are marked '~'. ``--merge`` re-measures a subset into an existing JSON (the other cells are
 kept), e.g. ``--scenarios f --merge`` after a run that other processes disturbed.
 """
 from __future__ import annotations
@@ -96,6 +97,7 @@ def time_scan(body, carry, num_envs: int, steps: int, repeats: int, min_time: fl
     calls = max(1, math.ceil(min_time / max(warm_s, 1e-6)))
     per_call = []
     load_before, cpu0, wall0 = os.getloadavg()[0], time.process_time(), time.perf_counter()
+    busy0 = busy_cpu_seconds()
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(calls):
@@ -105,8 +107,12 @@ def time_scan(body, carry, num_envs: int, steps: int, repeats: int, min_time: fl
     # This process's CPU seconds per wall second while timed (about the cores it got; XLA uses
     # every core for large batches, one for small ones) and the 1-min load average: other work on
     # the machine shows up as a low cpu_share at a high load.
-    cpu_s = time.process_time() - cpu0
-    cpu_share = cpu_s / (time.perf_counter() - wall0)
+    cpu_s, wall_s = time.process_time() - cpu0, time.perf_counter() - wall0
+    busy1 = busy_cpu_seconds()
+    cpu_share = cpu_s / wall_s
+    # Cores that OTHER processes kept busy meanwhile: the machine's busy time less ours. A low
+    # cpu_share alone is not contention: XLA runs some ops (and small batches) on one thread.
+    other = None if busy0 is None or busy1 is None else max(0.0, (busy1 - busy0 - cpu_s) / wall_s)
     rates = sorted(num_envs * steps / t for t in per_call)
     total_steps = num_envs * steps * (1 + calls * repeats)
     dones = float(jnp.sum(carry[-1][1]))
@@ -114,8 +120,19 @@ def time_scan(body, carry, num_envs: int, steps: int, repeats: int, min_time: fl
                 steps_per_s_max=rates[-1], seconds_per_call=statistics.median(per_call),
                 calls_per_repeat=calls, compile_s=compile_s, warmup_s=warm_s,
                 steps_per_cpu_s=num_envs * steps * calls * repeats / max(cpu_s, 1e-9),
-                cpu_share=cpu_share, loadavg_1min=(load_before, os.getloadavg()[0]),
+                cpu_share=cpu_share, other_cores_busy=other, loadavg_1min=(load_before, os.getloadavg()[0]),
                 episodes_done=dones, mean_episode_steps=total_steps / dones if dones else None)
+
+
+def busy_cpu_seconds() -> float | None:
+    """CPU seconds all processes have spent busy since boot (Linux /proc/stat), or None."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
 
 
 def zero_stats(n: int):
@@ -201,8 +218,16 @@ def fmt_rate(x) -> str:
     return f"{x:.0f}"
 
 
-def contended(row: dict, cpu_count: int | None) -> bool:
-    """True where this process got under 3/4 of the cores while timed (another process ran)."""
+CONTENDED_CORES = 0.25
+
+
+def contended(row: dict, cpu_count: int | None = None) -> bool:
+    """True where other processes kept more than a quarter of a core busy while the cell was
+    timed (``other_cores_busy``; rows from before that field: ``cpu_share`` under 3/4 of the
+    cores, which can also mean XLA ran single-threaded)."""
+    other = row.get("other_cores_busy")
+    if other is not None:
+        return other > CONTENDED_CORES
     share = row.get("cpu_share")
     return share is not None and share < 0.75 * (cpu_count or 1)
 
@@ -284,8 +309,8 @@ def print_report(result: dict) -> None:
           f"repeats, compile excluded; jax {meta['jax']} on {meta['device']} ({meta['cpu_count']} CPUs)"
           + (f"; merged from {len(meta['merged_from']) + 1} runs" if meta.get("merged_from") else ""))
     print(f"ours: envs.NavEnv.step (auto-reset, obs '{meta['observation']}', reward "
-          f"'{meta['reward']}'), {joined(ours, 'steps', meta['steps'])} steps per scan; '~': the "
-          "cell got under 3/4 of the cores (other processes were running), a lower bound")
+          f"'{meta['reward']}'), {joined(ours, 'steps', meta['steps'])} steps per scan; '~': other "
+          f"processes kept > {CONTENDED_CORES} core busy while the cell was timed (a lower bound)")
     env_cols = sorted({r["num_envs"] for r in ours})
     head = "scenario beams | " + " ".join(f"{n:>8}" for n in env_cols)
     print(head)
@@ -362,14 +387,13 @@ def print_report(result: dict) -> None:
         star = "*" if t["official"] else " "
         print(f"{star} {t['target']:<38} >= {thr:>6}: {got:>7}{at:<16} {met:<7}  {t['note']}")
     print()
-    loads = [r["loadavg_1min"][k] for r in ours + peer.get("rows", []) if "loadavg_1min" in r
-             for k in (0, 1)]
-    if loads:
-        busy = sum(x > (meta["cpu_count"] or 1) + 0.5 for x in loads) / len(loads)
-        print(f"machine load (1-min average) during the cells: median {statistics.median(loads):.1f}, "
-              f"max {max(loads):.1f} on {meta['cpu_count']} CPUs"
-              + (f"; {busy:.0%} of readings above the core count: other processes shared the "
-                 "CPUs, so these figures are lower bounds" if busy else ""))
+    timed = [r for r in ours + peer.get("rows", []) if "steps_per_s" in r]
+    if timed:
+        bad = sum(contended(r, meta["cpu_count"]) for r in timed)
+        loads = [r["loadavg_1min"][0] for r in timed if "loadavg_1min" in r]
+        print(f"{bad} of {len(timed)} cells timed while other processes used the CPUs ('~': lower "
+              f"bounds); 1-min load average median {statistics.median(loads):.1f}, max "
+              f"{max(loads):.1f} on {meta['cpu_count']} CPUs" if loads else "")
     print(f"wall time {meta['wall_s']:.0f} s; JSON: {meta['out']}")
 
 
@@ -402,6 +426,7 @@ def parse_args(argv=None):
     p.add_argument("--peer-steps", type=int, help=f"JaxNav scan length, default {FULL['peer_steps']}")
     p.add_argument("--peer-modes", default="reset,noreset",
                    help="JaxNav steps to time: 'reset' (env.step), 'noreset' (env.step_env)")
+    p.add_argument("--report", action="store_true", help="only print the tables of an existing --out file")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON path, default {DEFAULT_OUT}")
     p.add_argument("--merge", action="store_true",
@@ -471,7 +496,8 @@ def progress(row: dict) -> str:
     return (f"{fmt_rate(row['steps_per_s']):>8} env-steps/s (min {fmt_rate(row['steps_per_s_min'])}, "
             f"max {fmt_rate(row['steps_per_s_max'])}; compile {row['compile_s']:.1f} s; "
             f"{row['calls_per_repeat']} calls/repeat; {fmt_rate(row['steps_per_cpu_s'])} per "
-            f"CPU-s, cpu share {row['cpu_share']:.2f}, "
+            f"CPU-s, cpu share {row['cpu_share']:.2f}, others busy "
+            f"{row['other_cores_busy'] if row['other_cores_busy'] is None else round(row['other_cores_busy'], 2)} cores, "
             f"load {row['loadavg_1min'][0]:.1f})")
 
 
@@ -481,6 +507,11 @@ def error_text(exc: BaseException) -> str:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.report:
+        result = json.loads(args.out.read_text())
+        result["meta"]["out"] = str(args.out)
+        print_report(result)
+        return result
     t_start = time.perf_counter()
     import jaxlib
     dev = jax.devices()[0]
