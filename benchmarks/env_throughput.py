@@ -39,8 +39,10 @@ Output: a table on stdout, JSON at ``benchmarks/results/env_throughput.json`` (`
 Other load on the machine lowers every figure: each cell records the cores that other processes
 kept busy while it was timed (``other_cores_busy``, from /proc/stat less this process's CPU time),
 the CPU seconds this process got per wall second (``cpu_share``; about 1 where XLA runs the step on
-one thread) and the load average; cells where others kept > 0.25 core busy are marked '~'. ``--merge`` re-measures a subset into an existing JSON (the other cells are
-kept), e.g. ``--scenarios f --merge`` after a run that other processes disturbed.
+one thread) and the load average; cells where others kept > 0.25 core busy are marked '~'.
+``--merge`` re-measures a subset into an existing JSON (the other cells are kept; a re-measured
+cell replaces the old one unless only the old one was free of other load), e.g.
+``--scenarios f --merge`` after a run that other processes disturbed; ``--report`` reprints one.
 """
 from __future__ import annotations
 
@@ -104,14 +106,12 @@ def time_scan(body, carry, num_envs: int, steps: int, repeats: int, min_time: fl
             carry = compiled(carry)
         jax.block_until_ready(carry)
         per_call.append((time.perf_counter() - t0) / calls)
-    # This process's CPU seconds per wall second while timed (about the cores it got; XLA uses
-    # every core for large batches, one for small ones) and the 1-min load average: other work on
-    # the machine shows up as a low cpu_share at a high load.
+    # cpu_share: this process's CPU seconds per wall second while timed (the cores it used).
+    # other: the cores that OTHER processes kept busy meanwhile (the machine's busy time less
+    # ours); a low cpu_share alone is not contention, XLA runs some ops on one thread.
     cpu_s, wall_s = time.process_time() - cpu0, time.perf_counter() - wall0
     busy1 = busy_cpu_seconds()
     cpu_share = cpu_s / wall_s
-    # Cores that OTHER processes kept busy meanwhile: the machine's busy time less ours. A low
-    # cpu_share alone is not contention: XLA runs some ops (and small batches) on one thread.
     other = None if busy0 is None or busy1 is None else max(0.0, (busy1 - busy0 - cpu_s) / wall_s)
     rates = sorted(num_envs * steps / t for t in per_call)
     total_steps = num_envs * steps * (1 + calls * repeats)
@@ -120,7 +120,8 @@ def time_scan(body, carry, num_envs: int, steps: int, repeats: int, min_time: fl
                 steps_per_s_max=rates[-1], seconds_per_call=statistics.median(per_call),
                 calls_per_repeat=calls, compile_s=compile_s, warmup_s=warm_s,
                 steps_per_cpu_s=num_envs * steps * calls * repeats / max(cpu_s, 1e-9),
-                cpu_share=cpu_share, other_cores_busy=other, loadavg_1min=(load_before, os.getloadavg()[0]),
+                cpu_share=cpu_share, other_cores_busy=other,
+                loadavg_1min=(load_before, os.getloadavg()[0]),
                 episodes_done=dones, mean_episode_steps=total_steps / dones if dones else None)
 
 
@@ -305,9 +306,10 @@ def print_report(result: dict) -> None:
         vals = sorted({r.get(key, default) for r in rows})
         return "/".join(str(v) for v in vals) if vals else str(default)
 
-    print(f"env throughput, env-steps/s, median of {joined(ours + peer.get('rows', []), 'repeats', meta['repeats'])} "
-          f"repeats, compile excluded; jax {meta['jax']} on {meta['device']} ({meta['cpu_count']} CPUs)"
-          + (f"; merged from {len(meta['merged_from']) + 1} runs" if meta.get("merged_from") else ""))
+    repeats = joined(ours + peer.get("rows", []), "repeats", meta["repeats"])
+    merged = f"; merged from {len(meta['merged_from']) + 1} runs" if meta.get("merged_from") else ""
+    print(f"env throughput, env-steps/s, median of {repeats} repeats, compile excluded; jax "
+          f"{meta['jax']} on {meta['device']} ({meta['cpu_count']} CPUs){merged}")
     print(f"ours: envs.NavEnv.step (auto-reset, obs '{meta['observation']}', reward "
           f"'{meta['reward']}'), {joined(ours, 'steps', meta['steps'])} steps per scan; '~': other "
           f"processes kept > {CONTENDED_CORES} core busy while the cell was timed (a lower bound)")
@@ -452,9 +454,24 @@ def parse_args(argv=None):
     return args
 
 
+def merge_rows(old_rows: list, new_rows: list, key, defaults: dict, date: str) -> list:
+    """Cells of both; where both measured a cell the new one wins unless it was timed under other
+    load and the old one was not (or the new one failed and the old one did not)."""
+    def bad(r):
+        return ("error" in r, contended(r, os.cpu_count()))
+
+    merged = {key(r): dict({k: r.get(k, v) for k, v in defaults.items()}, **r) for r in old_rows}
+    for r in new_rows:
+        r = dict(r, run=date)
+        k = key(r)
+        if k not in merged or bad(r) <= bad(merged[k]):
+            merged[k] = r
+    return list(merged.values())
+
+
 def merge_previous(old: dict, ours: list, peer: dict, meta: dict):
-    """This run's rows over ``old``'s (a result of this script): a cell measured now replaces the
-    old one; ``meta['merged_from']`` lists the runs whose cells remain."""
+    """This run's rows merged into ``old``'s (a result of this script), see ``merge_rows``;
+    ``meta['merged_from']`` lists the earlier runs."""
     def key_ours(r):
         return r["scenario"], r["obs_beams"], r["num_envs"]
 
@@ -462,18 +479,14 @@ def merge_previous(old: dict, ours: list, peer: dict, meta: dict):
         return r["num_envs"], r["reset"]
 
     stamp = {k: old["meta"].get(k) for k in ("date", "command", "steps", "repeats", "peer_steps")}
-    now = {key_ours(r) for r in ours}
-    kept = [dict(r, run=r.get("run", stamp["date"]), steps=r.get("steps", stamp["steps"]),
-                 repeats=r.get("repeats", stamp["repeats"]))
-            for r in old.get("ours", []) if key_ours(r) not in now]
-    ours = kept + [dict(r, run=meta["date"]) for r in ours]
+    ours = merge_rows(old.get("ours", []), ours, key_ours,
+                      dict(run=stamp["date"], steps=stamp["steps"], repeats=stamp["repeats"]),
+                      meta["date"])
     old_peer = old.get("peer", {})
     if old_peer.get("available") and (peer.get("available") or not peer.get("rows")):
-        now = {key_peer(r) for r in peer.get("rows", [])}
-        kept = [dict(r, run=r.get("run", stamp["date"]), steps=r.get("steps", stamp["peer_steps"]),
-                     repeats=r.get("repeats", stamp["repeats"]))
-                for r in old_peer["rows"] if key_peer(r) not in now]
-        rows = kept + [dict(r, run=meta["date"]) for r in peer.get("rows", [])]
+        rows = merge_rows(old_peer["rows"], peer.get("rows", []), key_peer,
+                          dict(run=stamp["date"], steps=stamp["peer_steps"],
+                               repeats=stamp["repeats"]), meta["date"])
         peer = dict(old_peer, **{k: v for k, v in peer.items() if k != "rows" and
                                  (peer.get("available") or k not in ("available", "reason"))},
                     rows=rows)
@@ -493,11 +506,11 @@ def git_commit() -> str | None:
 
 
 def progress(row: dict) -> str:
+    others = "?" if row["other_cores_busy"] is None else f"{row['other_cores_busy']:.2f}"
     return (f"{fmt_rate(row['steps_per_s']):>8} env-steps/s (min {fmt_rate(row['steps_per_s_min'])}, "
             f"max {fmt_rate(row['steps_per_s_max'])}; compile {row['compile_s']:.1f} s; "
             f"{row['calls_per_repeat']} calls/repeat; {fmt_rate(row['steps_per_cpu_s'])} per "
-            f"CPU-s, cpu share {row['cpu_share']:.2f}, others busy "
-            f"{row['other_cores_busy'] if row['other_cores_busy'] is None else round(row['other_cores_busy'], 2)} cores, "
+            f"CPU-s, cpu share {row['cpu_share']:.2f}, others busy {others} cores, "
             f"load {row['loadavg_1min'][0]:.1f})")
 
 

@@ -84,6 +84,18 @@ def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
     return Observer("biom", members, 4 * len(members), history)
 
 
+def median_by_rank(values: jnp.ndarray) -> jnp.ndarray:
+    """Median over the last axis from each element's rank among the others (ties broken by
+    position): n^2 comparisons that vectorise on CPU, where a sort under ``vmap`` runs element by
+    element (about 7x slower for the region sizes of BIOM)."""
+    n = values.shape[-1]
+    earlier = jnp.asarray(np.arange(n)[None, :] < np.arange(n)[:, None])  # [i, j]: j before i
+    vi, vj = values[..., :, None], values[..., None, :]
+    rank = jnp.sum((vj < vi) | ((vj == vi) & earlier), axis=-1)
+    pick = lambda k: jnp.sum(jnp.where(rank == k, values, 0.0), axis=-1)
+    return 0.5 * (pick((n - 1) // 2) + pick(n // 2))
+
+
 def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp.ndarray:
     """(R, 4) min, mean, population standard deviation and median of ``ranges`` in each region."""
     rows = []
@@ -91,7 +103,7 @@ def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp
         r = ranges[..., idx]
         mean = jnp.mean(r, axis=-1)
         std = jnp.sqrt(jnp.mean(jnp.square(r - mean[..., None]), axis=-1))
-        rows.append(jnp.stack([jnp.min(r, axis=-1), mean, std, jnp.median(r, axis=-1)], axis=-1))
+        rows.append(jnp.stack([jnp.min(r, axis=-1), mean, std, median_by_rank(r)], axis=-1))
     return jnp.stack(rows, axis=-2)
 
 
