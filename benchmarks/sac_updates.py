@@ -102,6 +102,7 @@ stdout, JSON at ``benchmarks/results/sac_updates.json`` (``--out``).
 from __future__ import annotations
 
 import argparse
+from _common import int_list  # benchmarks/ is on sys.path when run as a script
 import functools
 import json
 import math
@@ -807,16 +808,6 @@ def print_report(result: dict) -> None:
 
 
 # ------------------------------------------------------------------------------------ main
-def int_list(text: str) -> tuple:
-    try:
-        vals = tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected integers joined by ','")
-    if not vals or min(vals) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected positive integers")
-    return vals
-
-
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
