@@ -23,7 +23,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from envs import lidar, observation, reward, robot
-from envs.config import OUTCOMES, EnvConfig
+from envs.config import EnvConfig
 from envs.scene import Movers, Scene, Slots, build_scene, mover_clearance, mover_positions, \
     slots_of, stack_scenes, static_clearance
 from envs.scenarios import episode_pairs, load_specs, random_specs

@@ -7,7 +7,6 @@ arena (Figure 8); ``plot_training_curves`` success and return with bands over se
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Optional
 

@@ -271,7 +271,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     from tqdm import tqdm
 
     from lt_sac.checkpoint import load_checkpoint, save_checkpoint
-    from lt_sac.trainer import LOSS_KEYS, OUTCOME_NAMES
+    from lt_sac.trainer import LOSS_KEYS
 
     runs = sweep_runs(config, sweep)
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,7 @@ Any brax ``Env`` with a flat observation trains: ``terminated = done * (1 - trun
 """
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
