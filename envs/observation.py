@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -84,26 +85,69 @@ def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
     return Observer("biom", members, 4 * len(members), history)
 
 
-def median_by_rank(values: jnp.ndarray) -> jnp.ndarray:
-    """Median over the last axis from each element's rank among the others (ties broken by
-    position): n^2 comparisons that vectorise on CPU, where a sort under ``vmap`` runs element by
-    element (about 7x slower for the region sizes of BIOM)."""
+def bitonic_sort(values: jnp.ndarray) -> jnp.ndarray:
+    """``values`` sorted along the last axis, whose length must be a power of two.
+
+    A bitonic sorting network: log2(n) (log2(n) + 1) / 2 stages of elementwise min/max between
+    the two halves of reshaped blocks, so it vectorises under ``vmap`` (``jnp.sort`` runs row by
+    row on CPU) and needs no gather."""
     n = values.shape[-1]
-    earlier = jnp.asarray(np.arange(n)[None, :] < np.arange(n)[:, None])  # [i, j]: j before i
-    vi, vj = values[..., :, None], values[..., None, :]
-    rank = jnp.sum((vj < vi) | ((vj == vi) & earlier), axis=-1)
-    pick = lambda k: jnp.sum(jnp.where(rank == k, values, 0.0), axis=-1)
-    return 0.5 * (pick((n - 1) // 2) + pick(n // 2))
+    if n & (n - 1):
+        raise ValueError(f"bitonic_sort needs a power-of-two length, got {n}")
+    lead, x, k = values.shape[:-1], values, 2
+    while k <= n:
+        j = k // 2
+        while j >= 1:
+            halves = x.reshape(lead + (n // (2 * j), 2, j))
+            a, b = halves[..., 0, :], halves[..., 1, :]
+            lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+            ascending = jnp.asarray((np.arange(n // (2 * j)) * 2 * j) & k == 0)[:, None]
+            x = jnp.stack([jnp.where(ascending, lo, hi), jnp.where(ascending, hi, lo)],
+                          axis=-2).reshape(lead + (n,))
+            j //= 2
+        k *= 2
+    return x
+
+
+def _padded_size(n: int) -> int:
+    return 1 << (n - 1).bit_length()
 
 
 def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp.ndarray:
-    """(R, 4) min, mean, population standard deviation and median of ``ranges`` in each region."""
+    """(..., R, 4) min, mean, population standard deviation and median of ``ranges`` (..., B) in
+    each region.
+
+    One matrix product (exact: a one-hot matrix) lays the beams out region by region, each region
+    padded with +inf to a power of two; regions of the same padded size are sorted together by
+    ``bitonic_sort`` for the medians. The product also makes XLA materialise the scan once: read
+    by slices or gathers directly, XLA fuses the whole ray cast into every consumer and recomputes
+    it for each (BIOM steps were 5-30x slower than raw)."""
+    sizes = [_padded_size(len(idx)) for idx in members]
+    groups = {p: [r for r, q in enumerate(sizes) if q == p] for p in sorted(set(sizes))}
+    order = [r for rs in groups.values() for r in rs]
+    offsets = np.cumsum([0] + [sizes[r] for r in order])
+    layout = np.zeros((ranges.shape[-1], offsets[-1]), np.float32)
+    pad = np.full(offsets[-1], np.inf, np.float32)
+    for r, start in zip(order, offsets):
+        idx = members[r]
+        layout[idx, start + np.arange(len(idx))] = 1.0
+        pad[start:start + len(idx)] = 0.0
+    grouped = jnp.matmul(ranges, jnp.asarray(layout), precision=jax.lax.Precision.HIGHEST) + pad
+
+    start_of = dict(zip(order, offsets))
+    medians = {}
+    for p, rs in groups.items():
+        block = grouped[..., start_of[rs[0]]:start_of[rs[0]] + p * len(rs)]
+        ranked = bitonic_sort(block.reshape(block.shape[:-1] + (len(rs), p)))
+        for i, r in enumerate(rs):
+            n = len(members[r])
+            medians[r] = 0.5 * (ranked[..., i, (n - 1) // 2] + ranked[..., i, n // 2])
     rows = []
-    for idx in members:
-        r = ranges[..., idx]
-        mean = jnp.mean(r, axis=-1)
-        std = jnp.sqrt(jnp.mean(jnp.square(r - mean[..., None]), axis=-1))
-        rows.append(jnp.stack([jnp.min(r, axis=-1), mean, std, median_by_rank(r)], axis=-1))
+    for r, idx in enumerate(members):
+        x = grouped[..., start_of[r]:start_of[r] + len(idx)]
+        mean = jnp.mean(x, axis=-1)
+        std = jnp.sqrt(jnp.mean(jnp.square(x - mean[..., None]), axis=-1))
+        rows.append(jnp.stack([jnp.min(x, axis=-1), mean, std, medians[r]], axis=-1))
     return jnp.stack(rows, axis=-2)
 
 

@@ -1,4 +1,5 @@
-"""Scores of a policy and a run: Wilson intervals, the convergence episode E_s, SPL, and UEM.
+"""Scores of a policy and a run: Wilson intervals, Student-t intervals over seeds, the convergence
+episode E_s, SPL, and UEM.
 
 Convergence rule (the paper gives none): the training success curve is taken per chunk, smoothed
 over a trailing window of at least ``window`` finished episodes; its final level ``F`` is the mean
@@ -27,6 +28,33 @@ def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[flo
     centre = (p + z * z / (2 * trials)) / denom
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def student_t_quantile(p: float, df: int) -> float:
+    """The ``p`` quantile (0.5 < p < 1) of Student's t with ``df`` degrees of freedom, by bisection
+    on its CDF, 1 - I_{df / (df + t^2)}(df / 2, 1 / 2) / 2 (the regularised incomplete beta)."""
+    from jax.scipy.special import betainc
+
+    if not 0.5 < p < 1 or df < 1:
+        raise ValueError(f"p = {p} must be in (0.5, 1) and df = {df} >= 1")
+    cdf = lambda t: 1.0 - 0.5 * float(betainc(df / 2.0, 0.5, df / (df + t * t)))
+    lo, hi = 0.0, 1e3
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf(mid) < p else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
+    """(mean, half-width of the 95% Student-t interval) of the finite ``values`` (one per seed);
+    the half-width is NaN with fewer than two, the mean NaN with none."""
+    x = np.asarray(values, float)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return float("nan"), float("nan")
+    if len(x) == 1:
+        return float(x[0]), float("nan")
+    return float(x.mean()), student_t_quantile(0.975, len(x) - 1) * float(x.std(ddof=1)) / math.sqrt(len(x))
 
 
 def smoothed_success(episodes: Sequence[float], successes: Sequence[float],

@@ -9,8 +9,10 @@ import pytest
 
 import envs
 from envs import lidar
-from envs.observation import (DYNAMIC_REGIONS, STATIC_REGIONS, make_observer, region_members,
-                              region_statistics, scan_features)
+from hypothesis import given, settings, strategies as st
+
+from envs.observation import (DYNAMIC_REGIONS, STATIC_REGIONS, bitonic_sort, make_observer,
+                              region_members, region_statistics, scan_features)
 
 # eight beams 45 degrees apart starting behind the robot: -180, -135, ..., 135 degrees
 ANGLES8 = np.deg2rad(np.arange(-180, 180, 45.0))
@@ -62,6 +64,32 @@ def test_region_statistics_batched():
     assert stats.shape == (3, 4, 4)
     np.testing.assert_allclose(stats[0], np.asarray(region_statistics(RANGES8, members)), atol=1e-7)
     np.testing.assert_allclose(stats[2], [[2.0, 2.0, 0.0, 2.0]] * 4, atol=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 5), st.integers(0, 2**31 - 1))
+def test_bitonic_sort_matches_numpy_with_ties(log_n, seed):
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, 4, (3, 2 ** log_n)).astype(np.float32)  # few values: many ties
+    np.testing.assert_array_equal(np.asarray(bitonic_sort(jnp.asarray(x))), np.sort(x, axis=-1))
+
+
+def test_bitonic_sort_rejects_other_lengths():
+    with pytest.raises(ValueError, match="power-of-two length, got 6"):
+        bitonic_sort(jnp.zeros(6))
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_region_statistics_match_numpy_on_the_default_layouts(seed):
+    ranges = np.random.default_rng(seed).uniform(0.12, 3.5, (4, 60)).astype(np.float32)
+    for layout in (STATIC_REGIONS, DYNAMIC_REGIONS):
+        members = region_members(lidar.beam_angles(60, 2 * math.pi), layout)
+        expect = np.stack([np.stack([f(ranges[:, m], axis=-1) for f in (np.min, np.mean, np.std,
+                                                                        np.median)], -1)
+                           for m in members], -2)
+        np.testing.assert_allclose(np.asarray(region_statistics(jnp.asarray(ranges), members)),
+                                   expect, rtol=1e-5, atol=1e-6)
 
 
 def test_scan_features_normalise_and_order():

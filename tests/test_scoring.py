@@ -11,7 +11,8 @@ import pytest
 import envs
 from lt_sac.config import make_config
 from lt_sac.evaluate import run_trials, summarize_trials
-from lt_sac.scoring import convergence_episode, spl, uem, wilson_interval
+from lt_sac.scoring import (convergence_episode, mean_ci95, spl, student_t_quantile, uem,
+                            wilson_interval)
 from lt_sac.train import train_run
 
 # Table 4 of the paper: (S, L, E_s, R, UEM)
@@ -47,6 +48,21 @@ def test_wilson_rejects_bad_counts():
 def _counts(rates, per_chunk=50):
     episodes = np.full(len(rates), per_chunk)
     return episodes, np.round(np.asarray(rates) * per_chunk)
+
+
+@pytest.mark.parametrize("df, t", [(1, 12.7062), (4, 2.7764), (9, 2.2622), (30, 2.0423)])
+def test_student_t_quantile_matches_tables(df, t):
+    assert student_t_quantile(0.975, df) == pytest.approx(t, abs=2e-4)
+
+
+def test_mean_ci95_against_a_hand_computed_interval():
+    x = [0.8, 0.9, 1.0, 0.7, 0.6]  # mean 0.8, sample std sqrt(0.025)
+    mean, half = mean_ci95(x + [float("nan")])
+    assert mean == pytest.approx(0.8)
+    assert half == pytest.approx(2.7764 * np.sqrt(0.025) / np.sqrt(5), rel=1e-4)
+    assert np.isnan(mean_ci95([0.5])[1]) and np.isnan(mean_ci95([])[0])
+    with pytest.raises(ValueError, match="df = 0"):
+        student_t_quantile(0.975, 0)
 
 
 def test_convergence_of_a_rising_curve():
