@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.scene import Scene, static_clearance
+from envs.scene import Scene, static_clearance_on_host
 
 
 def clearance_grid(scene: Scene, resolution: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
@@ -19,7 +19,7 @@ def clearance_grid(scene: Scene, resolution: float = 0.05) -> tuple[np.ndarray, 
     n = int(round(2 * half / resolution))
     centres = -half + resolution * (np.arange(n) + 0.5)
     gx, gy = np.meshgrid(centres, centres)
-    return centres, np.asarray(static_clearance(scene, gx, gy), dtype=np.float64)
+    return centres, static_clearance_on_host(scene, gx, gy).astype(np.float64)
 
 
 def _flood(free: np.ndarray, seed: tuple[int, int]) -> np.ndarray:

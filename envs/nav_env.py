@@ -86,8 +86,8 @@ class NavEnv(Env):
         self.scenes = stack_scenes(scenes)
         # Mover centres at PHASE_TABLE evenly spaced arc offsets: reset-time phase candidates.
         arcs = jnp.arange(PHASE_TABLE) / PHASE_TABLE
-        self.phase_table = jax.vmap(lambda mv: jax.vmap(
-            lambda a: mover_positions(mv, a * mv.length, jnp.zeros(())), out_axes=1)(arcs))(self.scenes.movers)
+        self.phase_table = jax.jit(jax.vmap(lambda mv: jax.vmap(
+            lambda a: mover_positions(mv, a * mv.length, jnp.zeros(())), out_axes=1)(arcs)))(self.scenes.movers)
         self.has_movers = any(len(s["dynamic"]) for s in specs)
 
         angles = lidar.beam_angles(cfg.n_beams, cfg.fov)

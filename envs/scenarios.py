@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from envs.freespace import clearance_grid, is_connected
-from envs.scene import Scene, Slots, build_scene, static_clearance
+from envs.scene import Scene, Slots, build_scene, static_clearance_on_host
 
 NAMES = ("a", "b", "c", "d", "e", "f")
 FIXED_START_NEAR = (-2.4, -2.4)
@@ -96,7 +96,7 @@ def episode_pairs(scene: Scene, n_pairs: int, clearance: float, min_goal_distanc
     rng = np.random.default_rng(seed)
     half = float(scene.half)
     pts = rng.uniform(-half + clearance, half - clearance, (8 * n_pairs, 2))
-    ok = np.asarray(static_clearance(scene, pts[:, 0], pts[:, 1])) >= clearance
+    ok = static_clearance_on_host(scene, pts[:, 0], pts[:, 1]) >= clearance
     pts = pts[ok]
     if len(pts) < 2:
         raise ValueError("scene has no free space for starts and goals")

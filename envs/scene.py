@@ -167,6 +167,16 @@ def static_clearance(scene: Scene, px: jnp.ndarray, py: jnp.ndarray) -> jnp.ndar
     return d
 
 
+_static_clearance_jit = jax.jit(static_clearance)
+
+
+def static_clearance_on_host(scene: Scene, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """``static_clearance`` of host arrays as one compiled call (NumPy result): run op by op it
+    costs seconds when an env is built."""
+    return np.asarray(_static_clearance_jit(scene, jnp.asarray(px, jnp.float32),
+                                            jnp.asarray(py, jnp.float32)))
+
+
 def mover_clearance(movers: Movers, centres: jnp.ndarray, px, py) -> jnp.ndarray:
     """Distance (m) from points ``(px, py)`` to the nearest mover surface; ``centres`` is (M, 2)."""
     d = jnp.full(jnp.shape(px), jnp.inf)

@@ -142,7 +142,7 @@ def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345) -> d
         run = Run(cfg, runs)
         state, _ = load_checkpoint(run_dir / CHECKPOINT, run.template)
         state = jax.device_put(state, run.sharding)
-        run.compile(state, training=False)
+        run.compile(training=False)
         tests[test] = (run, run.evaluate(state, seed), state)
     env = tests["success"][0].trainer.env
     dt = env.config.dt if hasattr(env, "config") else 1.0
@@ -181,13 +181,18 @@ def record_policy(trainer: Any, params: Any, hyper: Any, path: str | Path, episo
                           jax.random.PRNGKey(seed), episodes, path)
 
 
+def episode_paths(data: dict[str, np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per recorded episode of a rollout (``recording.rollout``), its poses (T, 3) and its goal."""
+    episodes = np.unique(data["episode"])
+    return ([data["pose"][data["episode"] == e] for e in episodes],
+            [data["goal"][data["episode"] == e][0] for e in episodes])
+
+
 def plot_rollout(trainer: Any, data: dict[str, np.ndarray], path: str | Path) -> Path:
     """Figure 8: the recorded episodes' paths over the arena."""
     from lt_sac.plots import plot_trajectories
 
-    episodes = np.unique(data["episode"])
-    poses = [data["pose"][data["episode"] == e] for e in episodes]
-    goals = [data["goal"][data["episode"] == e][0] for e in episodes]
+    poses, goals = episode_paths(data)
     return plot_trajectories(trainer.env, poses, path, goals)
 
 

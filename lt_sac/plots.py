@@ -81,6 +81,8 @@ def plot_training_curves(run_dirs, path: str | Path, window: int = 100) -> Path:
     fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(10, 3.6))
     for run_dir in run_dirs:
         run_dir = Path(run_dir)
+        if not (run_dir / "metrics.jsonl").is_file():  # nothing trained (zero-shot)
+            continue
         lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
         n_runs = len(np.atleast_1d(lines[0]["episodes"])) if lines else 0
         curves = [training_curve(lines, i) for i in range(n_runs)]
@@ -124,15 +126,26 @@ def plot_uem_bars(rows, path: str | Path) -> Path:
 
 def plot_trajectories(env, poses, path: str | Path, goals=None, title: Optional[str] = None) -> Path:
     """Robot paths ``poses`` (list of (T, >=2) arrays, m) over scene 0 of ``env`` (Figure 8)."""
+    return plot_trajectory_grid([(env, poses, goals, title)], path, columns=1)
+
+
+def plot_trajectory_grid(panels, path: str | Path, columns: int) -> Path:
+    """One panel per ``(env, poses, goals, title)`` of ``panels``, ``columns`` to a row: the paths
+    ``poses`` (list of (T, >=2) arrays, m) over scene 0 of ``env``, starts as dots, ``goals``
+    (list of (2,) or None) as stars."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(4, 4))
-    draw_scene(ax, env, 0, title)
-    for i, p in enumerate(poses):
-        p = np.asarray(p)
-        ax.plot(p[:, 0], p[:, 1], lw=1.5)
-        ax.plot(p[0, 0], p[0, 1], "o", color="tab:green", ms=4)
-        if goals is not None:
-            ax.plot(goals[i][0], goals[i][1], "*", color="tab:red", ms=9)
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4 * columns, 4 * rows), squeeze=False)
+    for ax in axes.reshape(-1)[len(panels):]:
+        ax.set_axis_off()
+    for ax, (env, poses, goals, title) in zip(axes.reshape(-1), panels):
+        draw_scene(ax, env, 0, title)
+        for i, p in enumerate(poses):
+            p = np.asarray(p)
+            ax.plot(p[:, 0], p[:, 1], lw=1.5)
+            ax.plot(p[0, 0], p[0, 1], "o", color="tab:green", ms=4)
+            if goals is not None:
+                ax.plot(goals[i][0], goals[i][1], "*", color="tab:red", ms=9)
     fig.tight_layout()
     return _save(fig, path)
 

@@ -19,8 +19,9 @@ import math
 import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -188,14 +189,25 @@ class Run:
         self._evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
         self.template = jax.eval_shape(self.init, self.keys, self.hyper)
 
-    def compile(self, state, training: bool = True) -> None:
+    def compile(self, training: bool = True, alongside: Optional[Callable[[], Any]] = None) -> Any:
         """Compile the evaluation (and the training chunk) ahead of time, so that chunk timings
-        exclude compiles."""
+        exclude compiles, from the state's shapes. The compiles run in threads, concurrently with
+        each other and with ``alongside()`` (e.g. the init that fills the replay buffer), since XLA
+        compiles release the GIL; returns what ``alongside`` returned."""
         import jax
 
+        shaped = jax.tree_util.tree_map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), self.template)
+        jobs = {"_evaluate": lambda: self._evaluate.lower(shaped.params, self.hyper,
+                                                          jax.random.PRNGKey(0)).compile()}
         if training:
-            self.chunk = self.chunk.lower(state, self.hyper).compile()
-        self._evaluate = self._evaluate.lower(state.params, self.hyper, jax.random.PRNGKey(0)).compile()
+            jobs["chunk"] = lambda: self.chunk.lower(shaped, self.hyper).compile()
+        with ThreadPoolExecutor(len(jobs)) as pool:
+            futures = {name: pool.submit(job) for name, job in jobs.items()}
+            result = alongside() if alongside is not None else None
+            for name, future in futures.items():
+                setattr(self, name, future.result())
+        return result
 
     def evaluate(self, state, key_int: int) -> dict[str, np.ndarray]:
         """Deterministic-policy trials (``config.eval_trials`` per run) with eval key ``key_int``."""
@@ -283,19 +295,23 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     start_chunk, env_steps = 0, config.prefill_iterations * config.num_envs
     if resume:
         state, meta = load_checkpoint(run_dir / CHECKPOINT, run.template)
-        # Place the loaded (host) state as run.init places a fresh one, so that the chunk and the
-        # evaluation compile for the same input shardings the chunk's outputs will have.
+        # Place the loaded (host) state as the compiled chunk expects it (as run.init places a
+        # fresh one and the chunk returns it).
         state = jax.device_put(state, run.sharding)
         start_chunk, env_steps = meta["chunk"], meta["env_steps"]
+        run.compile()
     else:
-        state = run.init(run.keys, run.hyper)
-    run.compile(state)
+        state = run.compile(alongside=lambda: jax.block_until_ready(run.init(run.keys, run.hyper)))
     lines = _read_metrics(run_dir / METRICS, start_chunk)
     episodes_done = np.sum([x["episodes"] for x in lines], axis=0) if lines else np.zeros(len(runs))
     bar.update(start_chunk * config.steps_per_chunk)
     t_start = time.time()
     status, message = "finished", ""
-    first_chunk = config.num_chunks if config.algo == "zero-shot" else start_chunk
+    first_chunk = start_chunk
+    if config.algo == "zero-shot":  # nothing to train: the checkpoint holds the transferred policy
+        first_chunk = config.num_chunks
+        save_checkpoint(run_dir / CHECKPOINT, to_host(state),
+                        {"chunk": first_chunk, "env_steps": env_steps})
     for c in range(first_chunk, config.num_chunks):
         t0 = time.time()
         state, m = run.chunk(state, run.hyper)

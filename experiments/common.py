@@ -1,0 +1,363 @@
+"""What every experiment shares: budgets, cells, training them once, evaluation, tables, figures.
+
+A *cell* is one training run of one algorithm on one arena with several seeds vmapped in one
+compile (``python -m lt_sac.train --seeds N``): its folder is ``RUNS/<cell name>``. A finished
+cell (``summary.json`` says so) is reused by every experiment that needs it, a killed one resumes
+from its checkpoint, so the entry points can be run in any order and re-run for free.
+Cells run one after another, or ``--jobs N`` at a time in worker processes (about 2 on a 2-core
+CPU: compiles are single-threaded).
+
+Budgets (``FULL``, ``QUICK``): the ``fast`` preset (64 x 2 networks, lr 1e-3, 16 envs, one update
+per vector step, so the update-to-data ratio is 1/16) with ``seeds`` seeds per cell. Pretraining
+stops after ``pretrain_episodes`` finished episodes (over all 16 envs, like the paper's counts);
+target cells train for ``steps`` env steps. ``QUICK`` is for CI: tiny networks and budgets, one
+arena, checking that tables and figures are produced, not their values.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+RUNS = HERE / "runs"
+PAPER = json.loads((HERE / "paper_tables.json").read_text())
+"""The paper's Tables 2-4 as data (``paper_tables.json``)."""
+STATIC_TARGETS, DYNAMIC_TARGETS = ("b", "c"), ("e", "f")
+TARGETS = STATIC_TARGETS + DYNAMIC_TARGETS
+SOURCE = {"b": "a", "c": "a", "e": "d", "f": "d"}
+"""Pretraining arena of each target (the paper: (a) for static, (d) for dynamic targets)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    seeds: int
+    steps: int
+    pretrain_episodes: int
+    pretrain_steps: int
+    trials: int
+    scenarios: tuple
+    """Arenas an experiment covers (the quick budget keeps one of each kind it needs)."""
+    overrides: tuple = ()
+    """``TrainConfig`` fields on top of the ``fast`` preset, as ((name, value), ...)."""
+    env: tuple = ()
+    """Env options of every cell, as ((name, value), ...)."""
+
+
+FULL = Budget(seeds=5, steps=100_000, pretrain_episodes=1500, pretrain_steps=150_000, trials=100,
+              scenarios=("a", "b", "c", "d", "e", "f"))
+QUICK = Budget(seeds=2, steps=600, pretrain_episodes=4, pretrain_steps=600, trials=4,
+               scenarios=("a", "b"),
+               overrides=(("hidden", (8,)), ("num_envs", 4), ("chunk_iterations", 25),
+                          ("learning_starts", 100), ("batch_size", 16), ("buffer_size", 1000),
+                          ("eval_every", 0), ("record_episodes", 0)),
+               env=(("episode_pairs", 16),))
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One multi-seed training run: ``algo`` on ``scenario`` with extra env options ``env``."""
+
+    name: str
+    scenario: str
+    algo: str
+    pretrained: Optional["Cell"] = None
+    """The source cell (transfer algorithms)."""
+    env: tuple = ()
+    pretrain: bool = False
+    """Stop by the pretraining episode budget instead of the step budget."""
+    label: str = ""
+    """What distinguishes the cell in its table (e.g. its reward)."""
+
+
+def cell(scenario: str, algo: str, tag: str = "", **kw: Any) -> Cell:
+    """A cell named ``<algo>-<scenario>[-<tag>]``; transfer algorithms get their source cell."""
+    name = f"{algo}-{scenario}" + (f"-{tag}" if tag else "")
+    if "pretrained" not in kw and algo not in ("sac", "l-sac"):
+        kw["pretrained"] = pretrain_cell(SOURCE[scenario], source_algo(algo))
+    return Cell(name, scenario, algo, **kw)
+
+
+def source_algo(algo: str) -> str:
+    """The pretrained algorithm a transfer algorithm starts from: T-SAC transfers SAC (raw scan);
+    LT-SAC, FT-SAC, F-SAC, residual and zero-shot transfer L-SAC (BIOM), as in the paper's Sec. 4.4,
+    so that the transfer mechanisms of Table 4 start from the same policy."""
+    return "sac" if algo == "t-sac" else "l-sac"
+
+
+def pretrain_cell(scenario: str, algo: str) -> Cell:
+    return Cell(f"{algo}-{scenario}-pretrain", scenario, algo, pretrain=True)
+
+
+def config_of(c: Cell, budget: Budget, runs: Path):
+    """The ``TrainConfig`` of cell ``c`` under ``budget`` with run folders in ``runs``."""
+    from lt_sac.config import make_config
+
+    env = {**dict(budget.env), **dict(c.env)}
+    kw: dict[str, Any] = dict(scenario=c.scenario, algo=c.algo, seeds=budget.seeds,
+                              eval_trials=budget.trials, env=tuple(sorted(env.items())))
+    if c.pretrain:
+        kw.update(episodes=budget.pretrain_episodes, total_steps=budget.pretrain_steps)
+    else:
+        kw.update(total_steps=budget.steps)
+    if c.pretrained:
+        kw["pretrained"] = str(runs / c.pretrained.name)
+    kw.update(dict(budget.overrides))
+    return make_config("fast", **kw)
+
+
+def is_finished(run_dir: Path) -> bool:
+    path = run_dir / "summary.json"
+    return path.is_file() and json.loads(path.read_text()).get("status") == "finished"
+
+
+def _train(args: tuple) -> tuple[str, float]:
+    """Train one cell (worker-process entry); returns (name, seconds)."""
+    c, budget, runs = args
+    from lt_sac.train import enable_cache, train_run
+
+    enable_cache(argparse.Namespace(cache_dir=None, no_cache=False))
+    run_dir = runs / c.name
+    t0 = time.time()
+    summary = train_run(config_of(c, budget, runs), {}, run_dir,
+                        resume=(run_dir / "checkpoint.npz").is_file(), progress=False)
+    if summary["status"] != "finished":
+        raise RuntimeError(f"cell {c.name}: {summary['message']}")
+    return c.name, time.time() - t0
+
+
+def parallel_map(f: Callable, items: Sequence, jobs: int) -> list:
+    """``[f(x) for x in items]``, in ``jobs`` spawned worker processes when ``jobs > 1``."""
+    if jobs > 1 and len(items) > 1:
+        import multiprocessing
+
+        with ProcessPoolExecutor(min(jobs, len(items)),
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            return list(pool.map(f, items))
+    return [f(x) for x in items]
+
+
+def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1,
+                log: Callable[[str], None] = print) -> None:
+    """Train every cell of ``cells`` (and the source cells they transfer from) that has not
+    finished, sources first; ``jobs`` cells at a time."""
+    todo: dict[str, Cell] = {}
+
+    def add(c: Cell):
+        if c.pretrained is not None:
+            add(c.pretrained)
+        todo.setdefault(c.name, c)
+
+    for c in cells:
+        add(c)
+    pending = [c for c in todo.values() if not is_finished(runs / c.name)]
+    while pending:
+        ready = [c for c in pending if c.pretrained is None or is_finished(runs / c.pretrained.name)]
+        log(f"training {len(ready)} cell(s): {', '.join(c.name for c in ready)}")
+        for name, seconds in parallel_map(_train, [(c, budget, runs) for c in ready], jobs):
+            log(f"  {name}: {seconds:.0f} s")
+        pending = [c for c in pending if c not in ready]
+
+
+def evaluate_cell(args: tuple) -> dict[str, Any]:
+    """``lt_sac.evaluate.evaluate_run`` of the cell of ``args = (cell, runs, trials)``, cached in
+    its folder as evaluation.json."""
+    from lt_sac.checkpoint import write_atomic
+    from lt_sac.evaluate import evaluate_run
+    from lt_sac.train import strict_json
+
+    c, runs, trials = args
+    run_dir = runs / c.name
+    cache = run_dir / "evaluation.json"
+    if cache.is_file() and cache.stat().st_mtime >= (run_dir / "summary.json").stat().st_mtime:
+        report = json.loads(cache.read_text())
+        if report.get("trials") == trials:
+            return report
+    report = {k: v for k, v in evaluate_run(run_dir, trials).items() if k != "_success_run"}
+    report["trials"] = trials
+    write_atomic(cache, (json.dumps(strict_json(report), indent=2) + "\n").encode())
+    return report
+
+
+def convergence_steps(run_dir: Path, e_s: Sequence[float]) -> list[float]:
+    """Env steps (per env batch, as ``metrics.jsonl`` counts them) at which each run's convergence
+    episode ``e_s`` was reached."""
+    lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+    out = []
+    for i, e in enumerate(e_s):
+        cum = np.cumsum([np.atleast_1d(x["episodes"])[i] for x in lines])
+        k = int(np.searchsorted(cum, e, side="left"))
+        out.append(float(lines[min(k, len(lines) - 1)]["env_steps"]) if e > 0 else 0.0)
+    return out
+
+
+COLUMNS = ("S", "L", "E_s", "E_s_steps", "R", "UEM", "SPL", "collision_static",
+           "collision_moving", "timeout", "stagnation")
+
+
+def cell_values(c: Cell, report: dict[str, Any], runs: Path) -> dict[str, list[float]]:
+    """Per-seed values of every column of ``COLUMNS`` for one evaluated cell."""
+    rs = report["runs"]
+    get = lambda f: [float("nan") if f(r) is None else float(f(r)) for r in rs]
+    values = {"S": get(lambda r: r["success_test"]["success"]),
+              "L": get(lambda r: r["path_test"]["path_length"]),
+              "E_s": get(lambda r: r["convergence_episode"]),
+              "R": get(lambda r: r["final_return"]),
+              "UEM": get(lambda r: r["uem"]),
+              "SPL": get(lambda r: r["success_test"].get("spl")),
+              "collision_static": get(lambda r: r["success_test"]["collision_static"]),
+              "collision_moving": get(lambda r: r["success_test"]["collision_moving"]),
+              "timeout": get(lambda r: r["success_test"]["timeout"]),
+              "stagnation": get(lambda r: r["success_test"]["stagnation"])}
+    if (runs / c.name / "metrics.jsonl").is_file():
+        values["E_s_steps"] = convergence_steps(runs / c.name, values["E_s"])
+    else:  # nothing was trained (zero-shot): no convergence to speak of
+        values["E_s"] = values["E_s_steps"] = [float("nan")] * len(rs)
+    return values
+
+
+def summary_row(c: Cell, values: dict[str, list[float]]) -> dict[str, Any]:
+    """Mean and 95% half-width (Student t over seeds) of every column, plus the cell's name."""
+    from lt_sac.scoring import mean_ci95
+
+    row: dict[str, Any] = {"scenario": c.scenario, "algo": c.algo, "cell": c.name,
+                           "label": c.label, "seeds": len(values["S"])}
+    for k in COLUMNS:
+        row[k], row[f"{k}_ci95"] = mean_ci95(values[k])
+    return row
+
+
+def evaluate_rows(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1) -> list[dict[str, Any]]:
+    """One ``summary_row`` per cell, evaluating ``jobs`` cells at a time."""
+    reports = parallel_map(evaluate_cell, [(c, runs, budget.trials) for c in cells], jobs)
+    return [summary_row(c, cell_values(c, r, runs)) for c, r in zip(cells, reports)]
+
+
+def fmt(x: float, ci: Optional[float] = None, digits: int = 2) -> str:
+    if x is None or not np.isfinite(x):
+        return "n/a"
+    s = f"{x:.{digits}f}"
+    return s if ci is None or not np.isfinite(ci) else f"{s} ± {ci:.{digits}f}"
+
+
+def write_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str, int]],
+                stem: Path, title: str = "") -> tuple[Path, Path]:
+    """``stem``.csv (every field of ``rows``) and ``stem``.md (``columns`` = (key, header,
+    digits), each as mean ± 95% half-width when the row has ``<key>_ci95``)."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with open(stem.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, keys)
+        w.writeheader()
+        w.writerows(rows)
+    lines = [f"# {title}\n"] if title else []
+    lines += ["| " + " | ".join(h for _, h, _ in columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        cells_ = []
+        for key, _, digits in columns:
+            v = r.get(key)
+            cells_.append(fmt(v, r.get(f"{key}_ci95"), digits) if isinstance(v, (int, float))
+                          and not isinstance(v, bool) else str(v if v is not None else "n/a"))
+        lines.append("| " + " | ".join(cells_) + " |")
+    stem.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    return stem.with_suffix(".csv"), stem.with_suffix(".md")
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--quick", action="store_true", help="tiny budgets (CI): checks that the "
+                                                        "outputs are produced, not their values")
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"results folder (default {RESULTS.relative_to(HERE.parent)}; "
+                        "quick: <out>/quick)")
+    p.add_argument("--runs", type=Path, default=None,
+                   help=f"run folders (default {RUNS.relative_to(HERE.parent)}; quick: <runs>/quick)")
+    p.add_argument("--jobs", type=_positive, default=1, help="cells trained at a time (default 1)")
+    return p
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def setup(args: argparse.Namespace) -> tuple[Budget, Path, Path]:
+    """(budget, results folder, runs folder) of parsed ``args``."""
+    budget = QUICK if args.quick else FULL
+    out = args.out or (RESULTS / "quick" if args.quick else RESULTS)
+    runs = args.runs or (RUNS / "quick" if args.quick else RUNS)
+    if args.quick:
+        os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+    out.mkdir(parents=True, exist_ok=True)
+    runs.mkdir(parents=True, exist_ok=True)
+    return budget, out, runs
+
+
+def write_timing(out: Path, name: str, seconds: float) -> None:
+    """Record the wall-clock of an experiment (and the machine) in ``out``/timings.json."""
+    import platform
+
+    from lt_sac.checkpoint import write_atomic
+
+    path = out / "timings.json"
+    timings = json.loads(path.read_text()) if path.is_file() else {}
+    timings[name] = {"seconds": round(seconds, 1), "cpus": os.cpu_count(),
+                     "machine": platform.processor() or platform.machine(),
+                     "date": time.strftime("%Y-%m-%d")}
+    write_atomic(path, (json.dumps(timings, indent=2, sort_keys=True) + "\n").encode())
+
+
+def plot_curves(cells: Sequence[Cell], runs: Path, path: Path) -> Path:
+    """Training curves (success and return against episodes) of ``cells`` in one figure."""
+    from lt_sac.plots import plot_training_curves
+
+    return plot_training_curves([runs / c.name for c in cells], path)
+
+
+def attach_paper(rows: list[dict[str, Any]], table: str) -> None:
+    """Add the paper's value of every column it reports as ``paper_<column>`` (None where the
+    paper has no number)."""
+    for row in rows:
+        ref = next((p for p in PAPER[table] if p["scenario"] == row["scenario"]
+                    and p["algo"] == row["algo"]), None)
+        for k in ("S", "L", "E_s", "R", "UEM"):
+            if ref is not None and k in ref:
+                row[f"paper_{k}"] = ref[k]
+
+
+def run_table(argv: Optional[Sequence[str]], name: str, title: str,
+              make_cells: Callable[[Budget], list[Cell]], columns: Sequence[tuple[str, str, int]],
+              paper: Optional[str] = None, figure: Optional[str] = None,
+              after: Optional[Callable[[list, Path], None]] = None) -> list[dict[str, Any]]:
+    """The common entry point: train ``make_cells(budget)``, evaluate them, write the table
+    ``<out>/<name>.{csv,md}`` (with the paper's values of Table ``paper``), when ``figure`` one
+    training-curve figure per arena, ``<out>/<figure>_<scenario>.png``, then ``after(rows, out)``."""
+    args = parser(title).parse_args(argv)
+    budget, out, runs = setup(args)
+    t0 = time.time()
+    cells = make_cells(budget)
+    train_cells(cells, budget, runs, args.jobs)
+    rows = evaluate_rows(cells, budget, runs, args.jobs)
+    if paper:
+        attach_paper(rows, paper)
+    write_table(rows, columns, out / name, title)
+    if figure:
+        for scenario in dict.fromkeys(c.scenario for c in cells):
+            plot_curves([c for c in cells if c.scenario == scenario], runs,
+                        out / f"{figure}_{scenario}.png")
+    if after is not None:
+        after(rows, out)
+    write_timing(out, name, time.time() - t0)
+    print(f"{name}: {out / name}.md ({time.time() - t0:.0f} s)")
+    return rows

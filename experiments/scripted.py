@@ -1,0 +1,71 @@
+"""Difficulty check: a scripted controller that ignores the LiDAR and drives at the goal (turn
+rate proportional to the heading error, forward speed v_max cos(heading) when facing it, else
+turn in place), on every arena with the success test's random starts and goals (1000 trials;
+quick: 20). An arena where it already succeeds often is easy.
+
+    python -m experiments.scripted [--quick]
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from experiments.common import parser, setup, write_table, write_timing
+
+TURN_GAIN = 2.0
+"""Commanded w = TURN_GAIN x heading error (rad/s per rad), clipped to w_max."""
+COLUMNS = (("scenario", "arena", 0), ("trials", "trials", 0), ("S", "S", 2),
+           ("S_low", "95% low", 2), ("S_high", "95% high", 2),
+           ("collision_static", "coll. static", 2), ("collision_moving", "coll. moving", 2),
+           ("timeout", "timeout", 2))
+
+
+def go_to_goal(w_max: float):
+    """``act(params, obs, hyper)`` of the scripted controller: it reads only the heading entry of
+    the observation (``obs[..., -4]`` = heading / pi)."""
+    import jax.numpy as jnp
+
+    def act(params, obs, hyper):
+        heading = obs[..., -4] * jnp.pi
+        forward = 2.0 * jnp.maximum(jnp.cos(heading), 0.0) - 1.0  # action 0 maps [-1, 1] to [0, v_max]
+        turn = jnp.clip(TURN_GAIN * heading / w_max, -1.0, 1.0)
+        return jnp.stack([forward, turn], axis=-1)
+
+    return act
+
+
+def scripted_success(scenario: str, trials: int, seed: int = 0) -> dict:
+    """Success-test statistics (``lt_sac.evaluate.summarize_trials``) of the scripted controller."""
+    import jax
+
+    import envs
+    from lt_sac.evaluate import run_trials, summarize_trials
+
+    env = envs.make(scenario)
+    cfg = env.config
+    result = jax.jit(lambda key: run_trials(env, go_to_goal(cfg.w_max), None, None, key, trials,
+                                            cfg.max_steps))(jax.random.PRNGKey(seed))
+    return summarize_trials(jax.tree_util.tree_map(np.asarray, result), cfg.dt)
+
+
+def main(argv=None) -> int:
+    args = parser(__doc__.split("\n")[0]).parse_args(argv)
+    budget, out, _ = setup(args)
+    t0 = time.time()
+    trials = 20 if args.quick else 1000
+    rows = []
+    for s in budget.scenarios:
+        r = scripted_success(s, trials)
+        rows.append({"scenario": s, "trials": trials, "S": r["success"],
+                     "S_low": r["success_ci95"][0], "S_high": r["success_ci95"][1],
+                     **{k: r[k] for k in ("collision_static", "collision_moving", "timeout")}})
+    write_table(rows, COLUMNS, out / "scripted", "Scripted go-to-goal controller (no LiDAR)")
+    write_timing(out, "scripted", time.time() - t0)
+    print(f"scripted: {out / 'scripted.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

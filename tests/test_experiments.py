@@ -1,0 +1,70 @@
+"""The experiments' ``--quick`` mode: every entry point trains what it needs on tiny budgets (runs
+are shared between entry points, as in the full grid) and writes its table and figures. Values are
+not checked (these budgets are far too small to learn); what is checked is that each table has a
+row per cell with every column, and the files exist and parse."""
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ENTRY_POINTS = [  # module, files it must write, rows of its table
+    ("pretrain", ["pretrain.md", "pretrain.csv", "pretrain_curves_a.png"], 2),
+    ("table2", ["table2.md", "table2.csv", "figure5_b.png"], 2),
+    ("table3", ["table3.md", "table3.csv", "figure6_a.png", "figure6_b.png"], 4),
+    ("table4", ["table4.md", "table4.csv", "figure7_b.png", "figure9.png"], 7),
+    ("figure8", ["figure8.png", "figure8_lt-sac-b.mcap", "figure8_sac-b.mcap"], None),
+    ("rewards", ["rewards.md", "rewards.csv", "rewards_curves_a.png"], 5),
+    ("generalisation", ["generalisation.md", "generalisation.csv"], 4),
+    ("fidelity", ["fidelity.md", "fidelity.csv"], 4),
+    ("scripted", ["scripted.md", "scripted.csv"], 2),
+]
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    """Run every entry point once as CI would, ``python -m experiments.<name> --quick``, in order
+    (later ones reuse earlier runs)."""
+    out, runs = tmp_path_factory.mktemp("results"), tmp_path_factory.mktemp("runs")
+    for module, _, _ in ENTRY_POINTS:
+        done = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--quick", "--out",
+                               str(out), "--runs", str(runs)], cwd=ROOT, capture_output=True,
+                              text=True)
+        assert done.returncode == 0, f"{module}: {done.stderr[-3000:]}"
+    return out, runs
+
+
+@pytest.mark.parametrize("module, files, rows", ENTRY_POINTS, ids=[e[0] for e in ENTRY_POINTS])
+def test_quick_mode_writes_tables_and_figures(folders, module, files, rows):
+    out, _ = folders
+    for name in files:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    if rows is not None:
+        with open(out / f"{module}.csv") as f:
+            table = list(csv.DictReader(f))
+        assert len(table) == rows
+        assert all(r["scenario"] for r in table)
+        md = (out / f"{module}.md").read_text().splitlines()
+        assert len([x for x in md if x.startswith("| ") and "---" not in x]) == rows + 1
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings[module]["seconds"] > 0
+
+
+def test_table_rows_carry_the_papers_numbers(folders):
+    out, _ = folders
+    with open(out / "table4.csv") as f:
+        rows = {r["algo"]: r for r in csv.DictReader(f)}
+    assert float(rows["lt-sac"]["paper_UEM"]) == pytest.approx(0.420)
+    assert float(rows["sac"]["paper_S"]) == pytest.approx(0.89)
+    assert "paper_UEM" not in rows["residual"] or rows["residual"]["paper_UEM"] == ""
+
+
+def test_bad_jobs_is_rejected(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "experiments.scripted", "--quick", "--jobs", "0",
+                           "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 2 and "argument --jobs: 0 must be >= 1" in done.stderr
+    assert "Traceback" not in done.stderr
