@@ -310,10 +310,13 @@ def write_timing(out: Path, name: str, seconds: float) -> None:
 
     from lt_sac.checkpoint import write_atomic
 
+    cpuinfo = Path("/proc/cpuinfo")
+    models = [x.split(":", 1)[1].strip() for x in cpuinfo.read_text().splitlines()
+              if x.startswith("model name")] if cpuinfo.is_file() else []
     path = out / "timings.json"
     timings = json.loads(path.read_text()) if path.is_file() else {}
     timings[name] = {"seconds": round(seconds, 1), "cpus": os.cpu_count(),
-                     "machine": platform.processor() or platform.machine(),
+                     "machine": models[0] if models else platform.machine(),
                      "date": time.strftime("%Y-%m-%d")}
     write_atomic(path, (json.dumps(timings, indent=2, sort_keys=True) + "\n").encode())
 

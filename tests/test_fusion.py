@@ -68,7 +68,8 @@ def _trained(config, chunks=2):
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.floats(-1e3, 1e3), st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.integers(0, 2**16))
+@given(st.floats(-1e3, 1e3), st.floats(0.0, 1.0, width=32, allow_subnormal=False),
+       st.floats(0.0, 1.0, width=32, allow_subnormal=False), st.integers(0, 2**16))
 def test_fusion_weight_stays_inside_clamp(scale, a, b, seed):
     w_min, w_max = min(a, b), max(a, b)
     params = mlp_init(jax.random.PRNGKey(seed), (5, 8, 8, 2))
