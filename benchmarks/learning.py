@@ -6,12 +6,12 @@ switched off in the worker (``jax_enable_compilation_cache = False``, no cache d
 ``LT_SAC_CACHE_DIR`` / ``~/.cache/lt_sac/jax`` cache is never enabled here), so "compile
 included" means every compile of the run is paid inside its wall-clock.
 
-A run: ``lt_sac.trainer.make_trainer(config)``; ``init`` and ``chunk`` jitted (``chunk`` donates
-the training state), compiled ahead of time; then chunks from a host loop until the run's
-wall-clock budget is spent. After every chunk the deterministic policy is evaluated with
-``lt_sac.evaluate.run_trials`` (``--eval-trials`` trials, 100 by default, eval key
+A run: ``lt_sac.train.Run(config)``, what ``python -m lt_sac.train`` runs: the training chunk and
+the evaluation compiled ahead of time in threads while ``init`` (compile, then the prefill) runs;
+then chunks from a host loop until the run's wall-clock budget is spent. After every chunk the
+deterministic policy is evaluated with ``Run.evaluate`` (``lt_sac.evaluate.run_trials``, ``--eval-trials`` trials, 100 by default, eval key
 ``10_000 + chunk`` as in ``lt_sac.train``); success = share of trials whose outcome is the goal.
-The clock starts before ``make_trainer`` (imports excluded, reported apart) and includes the
+The clock starts before ``Run`` is built (imports excluded, reported apart) and includes the
 compiles of init, chunk and evaluation, the prefill, every chunk and every evaluation; the
 training-only seconds (chunks) are reported too. Env steps count the prefill
 (``learning_starts``) and every env of every iteration (``num_envs`` per iteration); updates are
@@ -22,8 +22,8 @@ Runs (budgets are flags):
 - (a), ``fast`` preset, seeds 0, 1, 2 one at a time, each a ``--budget-a`` (300 s) run: the
   time / env steps / updates at the first evaluation with success >= 0.9, and whether it held:
   the minimum eval success over the evaluations after that one.
-- (a), ``fast`` preset, 8 seeds vmapped in one compile (``jax.vmap`` over keys of
-  ``trainer.init`` / ``trainer.chunk`` / the evaluation), one ``--budget-a`` run: the same per seed
+- (a), ``fast`` preset, 8 seeds vmapped in one compile (a sweep of 8 runs, as ``--seeds 8``),
+  one ``--budget-a`` run: the same per seed
   (wall-clock of the shared run), and when all 8 had reached 0.9.
 - (c) and (f), ``fast`` preset, seed 0: best eval success within ``--budget-cf`` (180 s) each.
 - (a), ``paper`` preset (256 x 2, lr 1e-4, one env, reward as written), seed 0: best eval success
@@ -47,7 +47,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -76,12 +75,11 @@ def worker(spec: dict) -> dict:
 
     jax.config.update("jax_enable_compilation_cache", False)
     jax.config.update("jax_compilation_cache_dir", None)
-    import jax.numpy as jnp
     import numpy as np
 
     from lt_sac.config import make_config
-    from lt_sac.evaluate import run_trials
-    from lt_sac.trainer import OUTCOME_NAMES, make_trainer
+    from lt_sac.train import Run
+    from lt_sac.trainer import OUTCOME_NAMES
 
     import_s = time.perf_counter() - T_PROCESS
     overrides = dict(scenario=spec["scenario"], seed=spec["seed"], eval_trials=spec["eval_trials"],
@@ -94,48 +92,33 @@ def worker(spec: dict) -> dict:
     load0, cpu0 = os.getloadavg()[0], time.process_time()
     t0 = time.perf_counter()
 
-    trainer = make_trainer(cfg)
-    hyper = cfg.hyper()
-    max_steps = trainer.env.config.max_steps
-
-    def evaluate(params, key):
-        return run_trials(trainer.env, trainer.agent.act, params.actor, hyper, key,
-                          cfg.eval_trials, max_steps)["outcome"]
-
-    if n_seeds:
-        keys = jnp.stack([jax.random.PRNGKey(cfg.seed + i) for i in range(n_seeds)])
-        init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None)))
-        chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None)), donate_argnums=0)
-        ev = jax.jit(jax.vmap(evaluate, in_axes=(0, None)))
-    else:
-        keys = jax.random.PRNGKey(cfg.seed)
-        init = jax.jit(trainer.init)
-        chunk = jax.jit(trainer.chunk, donate_argnums=0)
-        ev = jax.jit(evaluate)
-
+    runs = [{"seed": cfg.seed + i} for i in range(max(n_seeds, 1))]
+    run = Run(cfg, runs)  # what python -m lt_sac.train compiles and runs
     tc = time.perf_counter()
-    init_c = init.lower(keys, hyper).compile()
-    compile_init_s = time.perf_counter() - tc
-    tp = time.perf_counter()
-    state = jax.block_until_ready(init_c(keys, hyper))
-    prefill_s = time.perf_counter() - tp
-    tc = time.perf_counter()
-    chunk_c = chunk.lower(state, hyper).compile()
-    ev_c = ev.lower(state.params, jax.random.PRNGKey(0)).compile()
-    compile_s = compile_init_s + time.perf_counter() - tc
+    timed = {}
+
+    def init():
+        tp = time.perf_counter()
+        state = jax.block_until_ready(run.init(run.keys, run.hyper))
+        timed["init_s"] = time.perf_counter() - tp
+        return state
+
+    state = run.compile(alongside=init)  # chunk + evaluation compiles overlap the init
+    compile_s = time.perf_counter() - tc
+    hyper = run.hyper
 
     env_steps = cfg.prefill_iterations * cfg.num_envs
     history, train_s, eval_s = [], 0.0, 0.0
     c = 0
     while c == 0 or time.perf_counter() - t0 < budget:  # at least one chunk
         tk = time.perf_counter()
-        state, m = chunk_c(state, hyper)
+        state, m = run.chunk(state, hyper)
         m = jax.tree_util.tree_map(np.asarray, m)  # blocks
         dt = time.perf_counter() - tk
         train_s += dt
         env_steps += cfg.steps_per_chunk
         te = time.perf_counter()
-        outcome = np.asarray(ev_c(state.params, jax.random.PRNGKey(10_000 + c)))
+        outcome = run.evaluate(state, 10_000 + c)["outcome"]
         eval_s += time.perf_counter() - te
         outcome = outcome.reshape(-1, cfg.eval_trials)  # (seeds or 1, trials)
         success = (outcome == 1).mean(-1)
@@ -157,8 +140,8 @@ def worker(spec: dict) -> dict:
         if not finite:
             break
     wall = time.perf_counter() - t0
-    return dict(spec=spec, import_s=import_s, compile_s=compile_s, compile_init_s=compile_init_s,
-                prefill_s=prefill_s, train_s=train_s, eval_s=eval_s, wall_s=wall, chunks=c,
+    return dict(spec=spec, import_s=import_s, compile_s=compile_s, init_s=timed["init_s"],
+                train_s=train_s, eval_s=eval_s, wall_s=wall, chunks=c,
                 env_steps=env_steps, updates_per_s=(c * cfg.chunk_iterations * cfg.updates_per_iteration
                                                     * max(n_seeds, 1) / train_s) if train_s else None,
                 cpu_share=(time.process_time() - cpu0) / wall, loadavg_1min=[load0, os.getloadavg()[0]],
@@ -242,7 +225,7 @@ def print_report(result: dict) -> None:
     print()
     print(f"learning from scratch; jax {m['jax']} on {m['device']} ({m['cpu_count']} CPUs); "
           f"success = deterministic eval, {m['eval_trials']} trials after every chunk; persistent "
-          f"compilation cache off; wall = from make_trainer, compile included")
+          f"compilation cache off; wall = from building the run (lt_sac.train.Run), compile included")
     head = (f"{'run':<16} {'seed':>4} | {'t->0.9':>7} {'train':>6} {'steps->0.9':>10} {'upd->0.9':>8} "
             f"| {'min after':>9} {'#ev':>3} {'best':>5} {'final':>5} | {'compile':>7} {'wall':>6} "
             f"{'upd/s':>6} {'cpu':>4} {'load':>9}")
@@ -271,7 +254,7 @@ def print_report(result: dict) -> None:
             print(f"{'':<16}  all | {r['summary']['all_reached_wall_s']:6.1f}s (all {len(seeds)} seeds "
                   f">= 0.9, {r['summary']['all_reached_env_steps']:,} env steps each)")
     print()
-    print("t->0.9: wall-clock from make_trainer to the first eval >= 0.9 (compile, prefill, chunks "
+    print("t->0.9: wall-clock from building the run to the first eval >= 0.9 (compile, prefill, chunks "
           "and evals included); train: chunk seconds only; min after: lowest eval success over "
           "the later evals (#ev) of the run; upd/s: updates (all vmapped seeds) per training second;"
           " cpu: CPU-seconds per wall second; load: 1-min load average at start-end")

@@ -120,12 +120,20 @@ def is_finished(run_dir: Path) -> bool:
     return path.is_file() and json.loads(path.read_text()).get("status") == "finished"
 
 
+def use_compile_cache() -> None:
+    """JAX's persistent compilation cache as ``python -m lt_sac.train`` uses it (its folder is
+    ``$LT_SAC_CACHE_DIR`` if set), so cells with the same programs compile once."""
+    from lt_sac.train import enable_cache
+
+    enable_cache(argparse.Namespace(cache_dir=None, no_cache=False))
+
+
 def _train(args: tuple) -> tuple[str, float]:
     """Train one cell (worker-process entry); returns (name, seconds)."""
     c, budget, runs = args
-    from lt_sac.train import enable_cache, train_run
+    from lt_sac.train import train_run
 
-    enable_cache(argparse.Namespace(cache_dir=None, no_cache=False))
+    use_compile_cache()
     run_dir = runs / c.name
     t0 = time.time()
     summary = train_run(config_of(c, budget, runs), {}, run_dir,
@@ -176,6 +184,7 @@ def evaluate_cell(args: tuple) -> dict[str, Any]:
     from lt_sac.train import strict_json
 
     c, runs, trials = args
+    use_compile_cache()
     run_dir = runs / c.name
     cache = run_dir / "evaluation.json"
     if cache.is_file() and cache.stat().st_mtime >= (run_dir / "summary.json").stat().st_mtime:

@@ -4,6 +4,7 @@ not checked (these budgets are far too small to learn); what is checked is that 
 row per cell with every column, and the files exist and parse."""
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -30,10 +31,11 @@ def folders(tmp_path_factory):
     """Run every entry point once as CI would, ``python -m experiments.<name> --quick``, in order
     (later ones reuse earlier runs)."""
     out, runs = tmp_path_factory.mktemp("results"), tmp_path_factory.mktemp("runs")
+    env = {**os.environ, "LT_SAC_CACHE_DIR": str(tmp_path_factory.mktemp("jax-cache"))}
     for module, _, _ in ENTRY_POINTS:
-        done = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--quick", "--out",
-                               str(out), "--runs", str(runs)], cwd=ROOT, capture_output=True,
-                              text=True)
+        done = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--quick", "--jobs",
+                               "2", "--out", str(out), "--runs", str(runs)], cwd=ROOT, env=env,
+                              capture_output=True, text=True)
         assert done.returncode == 0, f"{module}: {done.stderr[-3000:]}"
     return out, runs
 
