@@ -77,6 +77,8 @@ class Cell:
     """Stop by the pretraining episode budget instead of the step budget."""
     label: str = ""
     """What distinguishes the cell in its table (e.g. its reward)."""
+    config: tuple = ()
+    """``TrainConfig`` fields of this cell, on top of the budget's, as ((name, value), ...)."""
 
 
 def cell(scenario: str, algo: str, tag: str = "", **kw: Any) -> Cell:
@@ -112,6 +114,7 @@ def config_of(c: Cell, budget: Budget, runs: Path):
     if c.pretrained:
         kw["pretrained"] = str(runs / c.pretrained.name)
     kw.update(dict(budget.overrides))
+    kw.update(dict(c.config))
     return make_config("fast", **kw)
 
 
@@ -351,10 +354,12 @@ def attach_paper(rows: list[dict[str, Any]], table: str) -> None:
 def run_table(argv: Optional[Sequence[str]], name: str, title: str,
               make_cells: Callable[[Budget], list[Cell]], columns: Sequence[tuple[str, str, int]],
               paper: Optional[str] = None, figure: Optional[str] = None,
+              annotate: Optional[Callable[[list, Path], None]] = None,
               after: Optional[Callable[[list, Path], None]] = None) -> list[dict[str, Any]]:
     """The common entry point: train ``make_cells(budget)``, evaluate them, write the table
     ``<out>/<name>.{csv,md}`` (with the paper's values of Table ``paper``), when ``figure`` one
-    training-curve figure per arena, ``<out>/<figure>_<scenario>.png``, then ``after(rows, out)``."""
+    training-curve figure per arena, ``<out>/<figure>_<scenario>.png``, then ``after(rows, out)``.
+    ``annotate(rows, runs)`` may add columns before the table is written."""
     args = parser(title).parse_args(argv)
     budget, out, runs = setup(args)
     t0 = time.time()
@@ -363,6 +368,8 @@ def run_table(argv: Optional[Sequence[str]], name: str, title: str,
     rows = evaluate_rows(cells, budget, runs, args.jobs)
     if paper:
         attach_paper(rows, paper)
+    if annotate is not None:
+        annotate(rows, runs)
     write_table(rows, columns, out / name, title)
     if figure:
         for scenario in dict.fromkeys(c.scenario for c in cells):

@@ -23,6 +23,7 @@ ENTRY_POINTS = [  # module, files it must write, rows of its table
     ("generalisation", ["generalisation.md", "generalisation.csv"], 4),
     ("fidelity", ["fidelity.md", "fidelity.csv"], 4),
     ("scripted", ["scripted.md", "scripted.csv"], 2),
+    ("best", ["best.md", "best.csv", "best_curves_b.png"], 1),
 ]
 
 

@@ -1,0 +1,60 @@
+"""Our best configuration on the hard arenas: does it reach and hold 0.9 success? The goal: eval
+success >= 0.9 (100 trials) at every evaluation in the last minute of a 5-minute run on (c) and on
+(f), for each of 5 seeds. The configuration combines the best of Table 4 (the residual policy on
+the pretrained L-SAC: best success on (b) and (c)) and of the reward study (``potential``: best
+on (c) and (f)), with 4x the step budget; each run evaluates after every chunk, and the table reports, per arena, the
+lowest eval success over the evaluations of the last ``HOLD_S`` seconds of each seed, and the best.
+
+    python -m experiments.best [--quick] [--jobs 2]
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from experiments.common import FULL, Budget, Cell, cell, run_table
+
+ARENAS = ("c", "f")
+ALGO = "residual"
+ENV = (("reward", "potential"),)
+STEPS = 400_000
+"""About 5 minutes of one 5-seed run on a 2-core CPU (100 k env steps took 75-90 s)."""
+HOLD_S = 60.0
+COLUMNS = (("scenario", "arena", 0), ("algo", "algorithm", 0), ("seeds", "seeds", 0),
+           ("S", "S (final)", 2), ("hold_min", "min S, last minute", 2),
+           ("hold_seeds", "seeds >= 0.9 all last minute", 0), ("wall_s", "wall (s)", 0))
+
+
+def cells(budget: Budget) -> list[Cell]:
+    """The best configuration on (c) and (f); the quick budget has neither, so it uses (b)."""
+    arenas = [s for s in ARENAS if s in budget.scenarios] or ["b"]
+    steps = STEPS if budget == FULL else budget.steps
+    return [cell(s, ALGO, "best", env=ENV, config=(("total_steps", steps), ("eval_every", 1)),
+                 label="best") for s in arenas]
+
+
+def hold(rows: list, runs: Path) -> None:
+    """Add, per row, the lowest eval success in the last ``HOLD_S`` s of its run (all seeds), and
+    how many seeds stayed >= 0.9 at every evaluation of that minute."""
+    for row in rows:
+        lines = [json.loads(x) for x in (runs / row["cell"] / "metrics.jsonl").read_text().splitlines() if x]
+        end = lines[-1]["wall_time"]
+        final = json.loads((runs / row["cell"] / "summary.json").read_text())["eval_success"]
+        last = np.array([x["eval_success"] for x in lines
+                         if "eval_success" in x and x["wall_time"] >= end - HOLD_S] + [final])
+        row["wall_s"] = end
+        row["hold_min"] = float(last.min()) if len(last) else float("nan")
+        row["hold_seeds"] = int((last >= 0.9).all(axis=0).sum()) if len(last) else 0
+
+
+def main(argv=None) -> int:
+    run_table(argv, "best", "Best configuration: does it hold 0.9?", cells, COLUMNS,
+              figure="best_curves", annotate=hold)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
