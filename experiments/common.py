@@ -10,8 +10,8 @@ CPU: compiles are single-threaded).
 Budgets (``FULL``, ``QUICK``): the ``fast`` preset (64 x 2 networks, lr 1e-3, 16 envs, one update
 per vector step, so the update-to-data ratio is 1/16) with ``seeds`` seeds per cell. Pretraining
 stops after ``pretrain_episodes`` finished episodes (over all 16 envs, like the paper's counts);
-target cells train for ``steps`` env steps. ``QUICK`` is for CI: tiny networks and budgets, one
-arena, checking that tables and figures are produced, not their values.
+target cells train for ``steps`` env steps. ``QUICK`` is for CI: tiny networks and budgets on
+(a) and (b) only, checking that tables and figures are produced, not their values.
 """
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ class Budget:
     pretrain_steps: int
     trials: int
     scenarios: tuple
-    """Arenas an experiment covers (the quick budget keeps one of each kind it needs)."""
+    """Arenas the experiments cover (each keeps those of its own arenas that are listed)."""
     overrides: tuple = ()
     """``TrainConfig`` fields on top of the ``fast`` preset, as ((name, value), ...)."""
     env: tuple = ()
@@ -60,7 +60,7 @@ QUICK = Budget(seeds=2, steps=600, pretrain_episodes=4, pretrain_steps=600, tria
                overrides=(("hidden", (8,)), ("num_envs", 4), ("chunk_iterations", 25),
                           ("learning_starts", 100), ("batch_size", 16), ("buffer_size", 1000),
                           ("eval_every", 0), ("record_episodes", 0)),
-               env=(("episode_pairs", 16),))
+               env=(("episode_pairs", 16), ("random_layouts", 4)))
 
 
 @dataclasses.dataclass(frozen=True)
