@@ -107,19 +107,21 @@ def plot_training_curves(run_dirs, path: str | Path, window: int = 100) -> Path:
 
 
 def plot_uem_bars(rows, path: str | Path) -> Path:
-    """UEM per scenario and algorithm (Figure 9) from ``lt_sac.evaluate.table_rows``."""
+    """UEM per scenario and algorithm (Figure 9) from ``lt_sac.evaluate.table_rows``, with error
+    bars where rows carry ``UEM_ci95`` (a half-width)."""
     plt = _pyplot()
     scenarios = sorted({r["scenario"] for r in rows})
     algos = sorted({r["algo"] for r in rows})
     width = 0.8 / max(len(algos), 1)
     fig, ax = plt.subplots(figsize=(max(4, 1.5 * len(scenarios)), 3.6))
     for j, algo in enumerate(algos):
-        vals = [next((r["UEM"] for r in rows if r["scenario"] == s and r["algo"] == algo), np.nan)
-                for s in scenarios]
-        ax.bar(np.arange(len(scenarios)) + j * width, vals, width, label=algo)
+        pick = lambda s, key: next((r.get(key, np.nan) for r in rows
+                                    if r["scenario"] == s and r["algo"] == algo), np.nan)
+        ax.bar(np.arange(len(scenarios)) + j * width, [pick(s, "UEM") for s in scenarios], width,
+               yerr=[pick(s, "UEM_ci95") for s in scenarios], capsize=2, label=algo)
     ax.set_xticks(np.arange(len(scenarios)) + 0.4 - width / 2, [f"({s})" for s in scenarios])
     ax.set_ylabel("UEM")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, ncol=len(algos), loc="upper center", bbox_to_anchor=(0.5, -0.1))
     fig.tight_layout()
     return _save(fig, path)
 
