@@ -2,8 +2,13 @@
 success >= 0.9 (100 trials) at every evaluation in the last minute of a 5-minute run on (c) and on
 (f), for each of 5 seeds. The configuration combines the best of Table 4 (the residual policy on
 the pretrained L-SAC: best success on (b) and (c)) and of the reward study (``potential``: best
-on (c) and (f)), with 4x the step budget; each run evaluates after every chunk, and the table reports, per arena, the
-lowest eval success over the evaluations of the last ``HOLD_S`` seconds of each seed, and the best.
+on (c) and (f)), with 4x the step budget and the learning rate decayed linearly to ``LR_END`` of
+its start (``lr_end``: a constant 1e-3 left the policy changing by up to 0.2 success between
+evaluations 10 s apart, all through the run). Each run evaluates after every chunk; the table
+reports, per arena, the lowest eval success over the evaluations of the last ``HOLD_S`` seconds of
+each seed (100 trials each, so a policy with true success 0.93 still falls below 0.9 in about 20%
+of single evaluations), and the lowest over seeds of each seed's success pooled over those
+evaluations (several hundred trials).
 
     python -m experiments.best [--quick] [--jobs 2]
 """
@@ -21,24 +26,29 @@ ARENAS = ("c", "f")
 ALGO = "residual"
 ENV = (("reward", "potential"),)
 STEPS = 400_000
+LR_END = 0.05
 """About 5 minutes of one 5-seed run on a 2-core CPU (100 k env steps took 75-90 s)."""
 HOLD_S = 60.0
 COLUMNS = (("scenario", "arena", 0), ("algo", "algorithm", 0), ("seeds", "seeds", 0),
            ("S", "S (final)", 2), ("hold_min", "min S, last minute", 2),
-           ("hold_seeds", "seeds >= 0.9 all last minute", 0), ("wall_s", "wall (s)", 0))
+           ("hold_seeds", "seeds >= 0.9 all last minute", 0),
+           ("hold_pooled", "min over seeds of pooled S, last minute", 2),
+           ("hold_trials", "trials pooled per seed", 0), ("wall_s", "wall (s)", 0))
 
 
 def cells(budget: Budget) -> list[Cell]:
     """The best configuration on (c) and (f); the quick budget has neither, so it uses (b)."""
     arenas = [s for s in ARENAS if s in budget.scenarios] or ["b"]
     steps = STEPS if budget == FULL else budget.steps
-    return [cell(s, ALGO, "best", env=ENV, config=(("total_steps", steps), ("eval_every", 1)),
+    return [cell(s, ALGO, "best", env=ENV, config=(("total_steps", steps), ("eval_every", 1),
+                                                        ("lr_end", LR_END)),
                  label="best") for s in arenas]
 
 
 def hold(rows: list, runs: Path) -> None:
-    """Add, per row, the lowest eval success in the last ``HOLD_S`` s of its run (all seeds), and
-    how many seeds stayed >= 0.9 at every evaluation of that minute."""
+    """Add, per row, the lowest eval success in the last ``HOLD_S`` s of its run (all seeds), how
+    many seeds stayed >= 0.9 at every evaluation of that minute, and the lowest over seeds of the
+    success pooled over that minute's evaluations."""
     for row in rows:
         lines = [json.loads(x) for x in (runs / row["cell"] / "metrics.jsonl").read_text().splitlines() if x]
         end = lines[-1]["wall_time"]
@@ -48,6 +58,9 @@ def hold(rows: list, runs: Path) -> None:
         row["wall_s"] = end
         row["hold_min"] = float(last.min()) if len(last) else float("nan")
         row["hold_seeds"] = int((last >= 0.9).all(axis=0).sum()) if len(last) else 0
+        row["hold_pooled"] = float(last.mean(axis=0).min()) if len(last) else float("nan")
+        row["hold_trials"] = len(last) * json.loads((runs / row["cell"] / "config.json").read_text())[
+            "config"]["eval_trials"]
 
 
 def main(argv=None) -> int:

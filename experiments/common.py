@@ -12,6 +12,10 @@ per vector step, so the update-to-data ratio is 1/16) with ``seeds`` seeds per c
 stops after ``pretrain_episodes`` finished episodes (over all 16 envs, like the paper's counts);
 target cells train for ``steps`` env steps. ``QUICK`` is for CI: tiny networks and budgets on
 (a) and (b) only, checking that tables and figures are produced, not their values.
+
+Rewards: every entry point runs with the ``fast`` preset's corrected heading term by default, and
+with the paper's reward exactly as written under ``--reward paper`` (its own run and result
+folders, ``paper-reward/``, sources retrained with that reward too).
 """
 from __future__ import annotations
 
@@ -294,6 +298,10 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--runs", type=Path, default=None,
                    help=f"run folders (default {RUNS.relative_to(HERE.parent)}; quick: <runs>/quick)")
     p.add_argument("--jobs", type=_positive, default=1, help="cells trained at a time (default 1)")
+    p.add_argument("--reward", choices=REWARD_READINGS, default="corrected",
+                   help="corrected (default): the fast preset's heading term -0.1|heading|; "
+                        "paper: the reward exactly as written, for every cell and its sources "
+                        "(runs and results in <runs>/paper-reward and <out>/paper-reward)")
     return p
 
 
@@ -304,11 +312,20 @@ def _positive(text: str) -> int:
     return value
 
 
+REWARD_READINGS = ("corrected", "paper")
+PAPER_REWARD = (("heading_offset", 0.0),)
+"""Env options of the paper's reward as written (Eq. 13-16: heading term 0.1 (pi - |heading|));
+a cell that sets ``heading_offset`` itself (the reward study) keeps its own."""
+
+
 def setup(args: argparse.Namespace) -> tuple[Budget, Path, Path]:
     """(budget, results folder, runs folder) of parsed ``args``."""
     budget = QUICK if args.quick else FULL
     out = args.out or (RESULTS / "quick" if args.quick else RESULTS)
     runs = args.runs or (RUNS / "quick" if args.quick else RUNS)
+    if args.reward == "paper":
+        budget = dataclasses.replace(budget, env=budget.env + PAPER_REWARD)
+        out, runs = out / "paper-reward", runs / "paper-reward"
     if args.quick:
         os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
     out.mkdir(parents=True, exist_ok=True)

@@ -57,6 +57,9 @@ class TrainConfig:
     hidden: tuple = (64, 64)
     """Hidden layer widths of actor and critics (paper: 256, 256)."""
     lr: float = 1e-3  # [P] 1e-4 in the paper preset
+    lr_end: float = 1.0
+    """[O] Learning rate at the last iteration as a fraction of ``lr``, reached linearly over the
+    run's ``num_chunks * chunk_iterations`` learning iterations (1: constant, as in the paper)."""
     gamma: float = 0.99  # [P]
     tau: float = 0.005  # [P]
     init_alpha: float = 0.2  # [P]
@@ -107,6 +110,8 @@ class TrainConfig:
                              f"= {self.total_steps}")
         if not self.lr > 0:
             raise ValueError(f"lr = {self.lr} must be > 0")
+        if not 0 <= self.lr_end <= 1:
+            raise ValueError(f"lr_end = {self.lr_end} must be in [0, 1] (a fraction of lr)")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"gamma = {self.gamma} must be in [0, 1)")
         if not 0 < self.tau <= 1:
@@ -127,6 +132,11 @@ class TrainConfig:
     def num_chunks(self) -> int:
         remaining = max(self.total_steps - self.prefill_iterations * self.num_envs, 1)
         return math.ceil(remaining / (self.num_envs * self.chunk_iterations))
+
+    @property
+    def learning_iterations(self) -> int:
+        """Iterations of the whole run after the prefill (the length of the lr schedule)."""
+        return self.num_chunks * self.chunk_iterations
 
     @property
     def steps_per_chunk(self) -> int:

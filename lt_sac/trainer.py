@@ -69,6 +69,16 @@ def _episode_stats(next_state: State, returns: jnp.ndarray) -> dict:
     return stats
 
 
+def learning_rate(lr: jnp.ndarray, lr_end: float, iteration: jnp.ndarray,
+                  iterations: int) -> jnp.ndarray:
+    """The learning rate at learning iteration ``iteration`` (0-based) of ``iterations``: linear
+    from ``lr`` at the first to ``lr_end * lr`` at the last (constant when ``lr_end == 1``)."""
+    if lr_end == 1.0:
+        return lr
+    frac = jnp.minimum(iteration / max(iterations - 1, 1), 1.0)
+    return lr * (1.0 - (1.0 - lr_end) * frac)
+
+
 def make_trainer(config: TrainConfig, env: Optional[Env] = None,
                  agent: Optional[Agent] = None) -> Trainer:
     """A ``Trainer`` for ``config``; ``env`` defaults to ``envs.make(config.scenario, ...)`` and
@@ -115,6 +125,8 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
 
     def iteration(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
         key, k_act, k_upd = jax.random.split(state.key, 3)
+        update_hyper = hyper._replace(lr=learning_rate(hyper.lr, config.lr_end, state.iteration,
+                                                       config.learning_iterations))
         obs = state.env_state.obs
         action, _ = agent.sample(state.params.actor, obs, k_act, hyper)
         state, _, stats = env_step(state._replace(key=key), action)
@@ -126,8 +138,8 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
             params, opt = carry
             k_batch, k_loss = jax.random.split(k)
             batch = replay_sample(state.buffer, k_batch, config.batch_size)
-            params, opt, diag = sac_update(params, opt, batch, k_loss, hyper, agent, target_entropy,
-                                           config.max_grad_norm)
+            params, opt, diag = sac_update(params, opt, batch, k_loss, update_hyper, agent,
+                                           target_entropy, config.max_grad_norm)
             return (params, opt), diag
 
         (params, opt), diag = jax.lax.scan(update, (state.params, state.opt),

@@ -45,6 +45,7 @@ CASES = [  # (argv, text the message must contain)
     (["--set", "bogus_field=3"], "bogus_field"),
     (["--set", "lr"], "'lr'"),  # no '='
     (["--set", "gamma=1.5"], "gamma = 1.5"),
+    (["--set", "lr_end=2"], "lr_end = 2"),
     (["--env", "no_such_option=1"], "no_such_option"),
     (["--env", "reward=nope"], "'nope'"),
     (["--scenario", "z"], "'z'"),

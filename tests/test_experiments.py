@@ -71,3 +71,21 @@ def test_bad_jobs_is_rejected(tmp_path):
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 2 and "argument --jobs: 0 must be >= 1" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_paper_reward_reading_reaches_every_cell_and_its_source(tmp_path):
+    from experiments.common import QUICK, cell, config_of, parser, setup
+
+    args = parser("t").parse_args(["--quick", "--reward", "paper", "--out", str(tmp_path / "o"),
+                                   "--runs", str(tmp_path / "r")])
+    budget, out, runs = setup(args)
+    assert (out, runs) == (tmp_path / "o" / "paper-reward", tmp_path / "r" / "paper-reward")
+    target = cell("b", "sac")
+    for c in (target, cell("b", "lt-sac").pretrained):  # a target cell and a source cell
+        options = config_of(c, budget, runs).env_options()
+        assert options["heading_offset"] == 0.0  # the fast preset's pi is overridden
+    corrected = config_of(target, QUICK, runs).env_options()["heading_offset"]
+    assert corrected == pytest.approx(3.141592653589793)
+    # A cell that sets the heading term itself keeps it.
+    own = cell("a", "sac", "x", env=(("heading_offset", 1.0),))
+    assert config_of(own, budget, runs).env_options()["heading_offset"] == 1.0

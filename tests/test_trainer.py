@@ -201,6 +201,20 @@ def test_sharding_over_two_devices_gives_the_same_results(sweep, two_devices):
             np.testing.assert_allclose(line[k], np.asarray(v)[:, c], rtol=1e-3, atol=1e-4, err_msg=k)
 
 
+# ------------------------------------------------------------------------------ lr schedule
+def test_learning_rate_decays_linearly_to_lr_end():
+    lr = jnp.float32(1e-3)
+    rate = lambda it, end=0.1, n=101: float(lt_sac.trainer.learning_rate(lr, end, jnp.int32(it), n))
+    assert rate(0) == pytest.approx(1e-3)
+    assert rate(50) == pytest.approx(1e-3 * (1 - 0.9 * 0.5))
+    assert rate(100) == pytest.approx(1e-4)
+    assert rate(500) == pytest.approx(1e-4)  # past the end (a resumed, extended run): held
+    assert rate(100, end=1.0) == rate(0, end=1.0) == pytest.approx(1e-3)
+    assert rate(0, end=0.0, n=1) == pytest.approx(1e-3)  # a one-iteration run
+    assert make_config(total_steps=50_000, learning_starts=2_000, chunk_iterations=500,
+                       num_envs=16).learning_iterations == 6 * 500
+
+
 # ------------------------------------------------------------------------------ resume
 def test_resume_equals_an_uninterrupted_run(two_devices):
     out = two_devices()
