@@ -118,10 +118,11 @@ def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp
     each region.
 
     One matrix product (exact: a one-hot matrix) lays the beams out region by region, each region
-    padded with +inf to a power of two; regions of the same padded size are sorted together by
-    ``bitonic_sort`` for the medians. The product also makes XLA materialise the scan once: read
-    by slices or gathers directly, XLA fuses the whole ray cast into every consumer and recomputes
-    it for each (BIOM steps were 5-30x slower than raw)."""
+    padded with +inf to a power of two; regions of the same padded size form one (G, p) block,
+    sorted by ``bitonic_sort``, from which all four statistics are read with constant masks (the
+    +inf pads sort last), so the cost is per block, not per region. The product also makes XLA
+    materialise the scan once: read by slices or gathers directly, XLA fuses the whole ray cast
+    into every consumer and recomputes it for each (BIOM steps were 5-30x slower than raw)."""
     sizes = [_padded_size(len(idx)) for idx in members]
     groups = {p: [r for r, q in enumerate(sizes) if q == p] for p in sorted(set(sizes))}
     order = [r for rs in groups.values() for r in rs]
@@ -134,21 +135,19 @@ def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp
         pad[start:start + len(idx)] = 0.0
     grouped = jnp.matmul(ranges, jnp.asarray(layout), precision=jax.lax.Precision.HIGHEST) + pad
 
-    start_of = dict(zip(order, offsets))
-    medians = {}
+    lead, blocks, begin = ranges.shape[:-1], [], 0
     for p, rs in groups.items():
-        block = grouped[..., start_of[rs[0]]:start_of[rs[0]] + p * len(rs)]
-        ranked = bitonic_sort(block.reshape(block.shape[:-1] + (len(rs), p)))
-        for i, r in enumerate(rs):
-            n = len(members[r])
-            medians[r] = 0.5 * (ranked[..., i, (n - 1) // 2] + ranked[..., i, n // 2])
-    rows = []
-    for r, idx in enumerate(members):
-        x = grouped[..., start_of[r]:start_of[r] + len(idx)]
-        mean = jnp.mean(x, axis=-1)
-        std = jnp.sqrt(jnp.mean(jnp.square(x - mean[..., None]), axis=-1))
-        rows.append(jnp.stack([jnp.min(x, axis=-1), mean, std, medians[r]], axis=-1))
-    return jnp.stack(rows, axis=-2)
+        n = np.array([len(members[r]) for r in rs])
+        ranked = bitonic_sort(grouped[..., begin:begin + p * len(rs)].reshape(lead + (len(rs), p)))
+        begin += p * len(rs)
+        valid = np.arange(p) < n[:, None]  # (G, p): the region's beams, sorted first
+        mean = jnp.sum(jnp.where(valid, ranked, 0.0), axis=-1) / n
+        var = jnp.sum(jnp.where(valid, jnp.square(ranked - mean[..., None]), 0.0), axis=-1) / n
+        middle = (np.arange(p) == ((n - 1) // 2)[:, None]) | (np.arange(p) == (n // 2)[:, None])
+        median = jnp.sum(jnp.where(middle, ranked, 0.0), axis=-1) / middle.sum(axis=-1)
+        blocks.append(jnp.stack([ranked[..., 0], mean, jnp.sqrt(var), median], axis=-1))
+    stats = jnp.concatenate(blocks, axis=-2)  # regions in ``order``
+    return stats[..., np.argsort(order), :]
 
 
 def scan_features(observer: Observer, ranges: jnp.ndarray, range_max: float) -> jnp.ndarray:

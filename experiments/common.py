@@ -136,7 +136,8 @@ def use_compile_cache() -> None:
 
 
 def _train(args: tuple) -> tuple[str, float]:
-    """Train one cell (worker-process entry); returns (name, seconds)."""
+    """Train one cell and evaluate it (worker-process entry; the evaluation reuses the training's
+    compiled programs); returns (name, seconds)."""
     c, budget, runs = args
     from lt_sac.train import train_run
 
@@ -147,6 +148,7 @@ def _train(args: tuple) -> tuple[str, float]:
                         resume=(run_dir / "checkpoint.npz").is_file(), progress=False)
     if summary["status"] != "finished":
         raise RuntimeError(f"cell {c.name}: {summary['message']}")
+    evaluate_cell((c, runs, budget.trials))
     return c.name, time.time() - t0
 
 
@@ -183,24 +185,33 @@ def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1
         pending = [c for c in pending if c not in ready]
 
 
-def evaluate_cell(args: tuple) -> dict[str, Any]:
-    """``lt_sac.evaluate.evaluate_run`` of the cell of ``args = (cell, runs, trials)``, cached in
-    its folder as evaluation.json."""
-    from lt_sac.checkpoint import write_atomic
-    from lt_sac.evaluate import evaluate_run
-    from lt_sac.train import strict_json
-
-    c, runs, trials = args
-    use_compile_cache()
+def cached_evaluation(c: Cell, runs: Path, trials: int) -> Optional[dict[str, Any]]:
+    """The cell's evaluation.json when it is newer than its run's summary and has ``trials``."""
     run_dir = runs / c.name
     cache = run_dir / "evaluation.json"
     if cache.is_file() and cache.stat().st_mtime >= (run_dir / "summary.json").stat().st_mtime:
         report = json.loads(cache.read_text())
         if report.get("trials") == trials:
             return report
+    return None
+
+
+def evaluate_cell(args: tuple) -> dict[str, Any]:
+    """``lt_sac.evaluate.evaluate_run`` of the cell of ``args = (cell, runs, trials)``, cached in
+    its folder as evaluation.json."""
+    c, runs, trials = args
+    report = cached_evaluation(c, runs, trials)
+    if report is not None:
+        return report
+    from lt_sac.checkpoint import write_atomic
+    from lt_sac.evaluate import evaluate_run
+    from lt_sac.train import strict_json
+
+    use_compile_cache()
+    run_dir = runs / c.name
     report = {k: v for k, v in evaluate_run(run_dir, trials).items() if k != "_success_run"}
     report["trials"] = trials
-    write_atomic(cache, (json.dumps(strict_json(report), indent=2) + "\n").encode())
+    write_atomic(run_dir / "evaluation.json", (json.dumps(strict_json(report), indent=2) + "\n").encode())
     return report
 
 
@@ -254,7 +265,9 @@ def summary_row(c: Cell, values: dict[str, list[float]]) -> dict[str, Any]:
 
 def evaluate_rows(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1) -> list[dict[str, Any]]:
     """One ``summary_row`` per cell, evaluating ``jobs`` cells at a time."""
-    reports = parallel_map(evaluate_cell, [(c, runs, budget.trials) for c in cells], jobs)
+    todo = [c for c in cells if cached_evaluation(c, runs, budget.trials) is None]
+    parallel_map(evaluate_cell, [(c, runs, budget.trials) for c in todo], jobs)
+    reports = [evaluate_cell((c, runs, budget.trials)) for c in cells]  # all cached now
     return [summary_row(c, cell_values(c, r, runs)) for c, r in zip(cells, reports)]
 
 
@@ -334,7 +347,9 @@ def setup(args: argparse.Namespace) -> tuple[Budget, Path, Path]:
 
 
 def write_timing(out: Path, name: str, seconds: float) -> None:
-    """Record the wall-clock of an experiment (and the machine) in ``out``/timings.json."""
+    """Record the wall-clock of an experiment (and the machine) in ``out``/timings.json, under an
+    exclusive lock, so that entry points run side by side do not drop each other's entries."""
+    import fcntl
     import platform
 
     from lt_sac.checkpoint import write_atomic
@@ -343,11 +358,13 @@ def write_timing(out: Path, name: str, seconds: float) -> None:
     models = [x.split(":", 1)[1].strip() for x in cpuinfo.read_text().splitlines()
               if x.startswith("model name")] if cpuinfo.is_file() else []
     path = out / "timings.json"
-    timings = json.loads(path.read_text()) if path.is_file() else {}
-    timings[name] = {"seconds": round(seconds, 1), "cpus": os.cpu_count(),
-                     "machine": models[0] if models else platform.machine(),
-                     "date": time.strftime("%Y-%m-%d")}
-    write_atomic(path, (json.dumps(timings, indent=2, sort_keys=True) + "\n").encode())
+    with open(out / ".timings.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        timings = json.loads(path.read_text()) if path.is_file() else {}
+        timings[name] = {"seconds": round(seconds, 1), "cpus": os.cpu_count(),
+                         "machine": models[0] if models else platform.machine(),
+                         "date": time.strftime("%Y-%m-%d")}
+        write_atomic(path, (json.dumps(timings, indent=2, sort_keys=True) + "\n").encode())
 
 
 def plot_curves(cells: Sequence[Cell], runs: Path, path: Path) -> Path:

@@ -139,10 +139,9 @@ def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345) -> d
     tests = {}
     for test, extra in (("success", ()), ("path", (("fixed_start", True), ("fixed_goal", True)))):
         cfg = dataclasses.replace(config, env=tuple(config.env) + extra)
-        run = Run(cfg, runs)
+        run = Run.evaluator(cfg, runs)
         state, _ = load_checkpoint(run_dir / CHECKPOINT, run.template)
         state = jax.device_put(state, run.sharding)
-        run.compile(training=False)
         tests[test] = (run, run.evaluate(state, seed), state)
     env = tests["success"][0].trainer.env
     dt = env.config.dt if hasattr(env, "config") else 1.0

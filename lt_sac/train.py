@@ -154,6 +154,9 @@ def enable_cache(args: argparse.Namespace) -> None:
 class Run:
     """The compiled, vmapped, sharded functions of one sweep and its host-side bookkeeping."""
 
+    _last: dict = {}
+    """The last run trained in this process, by (config, runs): see ``evaluator``."""
+
     def __init__(self, config: TrainConfig, runs: list[dict[str, Any]]):
         import jax
         import jax.numpy as jnp
@@ -208,6 +211,25 @@ class Run:
             for name, future in futures.items():
                 setattr(self, name, future.result())
         return result
+
+    @staticmethod
+    def _key(config: TrainConfig, runs: list[dict[str, Any]]) -> tuple:
+        return config, json.dumps(runs, sort_keys=True)
+
+    def keep(self) -> None:
+        """Remember this (compiled) run as the last one trained in this process."""
+        Run._last = {self._key(self.config, self.runs): self}
+
+    @classmethod
+    def evaluator(cls, config: TrainConfig, runs: list[dict[str, Any]]) -> "Run":
+        """A ``Run`` of ``config`` with its evaluation compiled: the one just trained in this
+        process when it has the same config and runs (so evaluating a run right after training it
+        compiles nothing more), else a new one."""
+        run = cls._last.get(cls._key(config, runs))
+        if run is None:
+            run = cls(config, runs)
+            run.compile(training=False)
+        return run
 
     def evaluate(self, state, key_int: int) -> dict[str, np.ndarray]:
         """Deterministic-policy trials (``config.eval_trials`` per run) with eval key ``key_int``."""
@@ -302,6 +324,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
         run.compile()
     else:
         state = run.compile(alongside=lambda: jax.block_until_ready(run.init(run.keys, run.hyper)))
+    run.keep()
     lines = _read_metrics(run_dir / METRICS, start_chunk)
     episodes_done = np.sum([x["episodes"] for x in lines], axis=0) if lines else np.zeros(len(runs))
     bar.update(start_chunk * config.steps_per_chunk)

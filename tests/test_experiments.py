@@ -27,17 +27,32 @@ ENTRY_POINTS = [  # module, files it must write, rows of its table
 ]
 
 
+CHAINS = (("table2", "table3", "table4", "figure8"),
+          ("rewards", "generalisation", "fidelity", "best", "scripted"))
+"""After ``pretrain``, two chains of entry points that share no cell (in each, later ones reuse
+earlier runs), run side by side to keep both cores busy."""
+assert sorted(sum(CHAINS, ("pretrain",))) == sorted(e[0] for e in ENTRY_POINTS)
+
+
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
-    """Run every entry point once as CI would, ``python -m experiments.<name> --quick``, in order
-    (later ones reuse earlier runs)."""
+    """Run every entry point once as CI would, ``python -m experiments.<name> --quick``."""
+    from concurrent.futures import ThreadPoolExecutor
+
     out, runs = tmp_path_factory.mktemp("results"), tmp_path_factory.mktemp("runs")
     env = {**os.environ, "LT_SAC_CACHE_DIR": str(tmp_path_factory.mktemp("jax-cache"))}
-    for module, _, _ in ENTRY_POINTS:
-        done = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--quick", "--jobs",
-                               "2", "--out", str(out), "--runs", str(runs)], cwd=ROOT, env=env,
-                              capture_output=True, text=True)
-        assert done.returncode == 0, f"{module}: {done.stderr[-3000:]}"
+
+    def run(modules):
+        for module in modules:
+            done = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--quick",
+                                   "--jobs", "2", "--out", str(out), "--runs", str(runs)],
+                                  cwd=ROOT, env=env, capture_output=True, text=True)
+            assert done.returncode == 0, f"{module}: {done.stderr[-3000:]}"
+
+    run(["pretrain"])
+    with ThreadPoolExecutor(len(CHAINS)) as pool:
+        for future in [pool.submit(run, chain) for chain in CHAINS]:
+            future.result()
     return out, runs
 
 

@@ -139,6 +139,22 @@ def test_every_run_ends_with_recorded_episodes(tiny_run):
     assert len(training["chunk"]) == len(lines) == 3
 
 
+def test_evaluating_a_run_just_trained_reuses_its_compiled_evaluation(tiny_run, monkeypatch):
+    from lt_sac.evaluate import evaluate_run
+    from lt_sac.train import Run
+
+    compiles = []
+    original = Run.compile
+    monkeypatch.setattr(Run, "compile", lambda self, *a, **kw: compiles.append(1) or original(self, *a, **kw))
+    reused = evaluate_run(tiny_run, trials=4)
+    assert len(compiles) == 1  # the path test only: the success test is the training's program
+    monkeypatch.setattr(Run, "_last", {})
+    fresh = evaluate_run(tiny_run, trials=4)
+    assert len(compiles) == 3
+    strip = lambda r: json.dumps({k: v for k, v in r.items() if k != "_success_run"}, default=str)
+    assert strip(reused) == strip(fresh)
+
+
 def test_evaluate_cli_reports_and_plots(tiny_run, tmp_path):
     out = subprocess.run([sys.executable, "-m", "lt_sac.evaluate", str(tiny_run), "--trials", "8",
                           "--plot", str(tmp_path / "plots"), "--json", str(tmp_path / "r.json")],
