@@ -2,9 +2,11 @@
 success >= 0.9 (100 trials) at every evaluation in the last minute of a 5-minute run on (c) and on
 (f), for each of 5 seeds. The configuration combines the best of Table 4 (the residual policy on
 the pretrained L-SAC: best success on (b) and (c)) and of the reward study (``potential``: best
-on (c) and (f)), with 4x the step budget and the learning rate decayed linearly to ``LR_END`` of
+on (c) and (f)), with 4x the step budget, the learning rate decayed linearly to ``LR_END`` of
 its start (``lr_end``: a constant 1e-3 left the policy changing by up to 0.2 success between
-evaluations 10 s apart, all through the run). Each run evaluates after every chunk; the table
+evaluations 10 s apart, all through the run), a longer horizon (``GAMMA``: paths through the
+gaps of (c) take 150-300 steps, beyond the 100-step horizon of gamma = 0.99) and a collision
+penalty of ``COLLISION`` instead of -4 (every failure on (c) and (f) is a collision). Each run evaluates after every chunk; the table
 reports, per arena, the lowest eval success over the evaluations of the last ``HOLD_S`` seconds of
 each seed (100 trials each, so a policy with true success 0.93 still falls below 0.9 in about 20%
 of single evaluations), and the lowest over seeds of each seed's success pooled over those
@@ -24,10 +26,12 @@ from experiments.common import FULL, Budget, Cell, cell, run_table
 
 ARENAS = ("c", "f")
 ALGO = "residual"
-ENV = (("reward", "potential"),)
+COLLISION = -10.0
+ENV = (("reward", "potential"), ("collision_reward", COLLISION))
 STEPS = 400_000
-LR_END = 0.05
 """About 5 minutes of one 5-seed run on a 2-core CPU (100 k env steps took 75-90 s)."""
+LR_END = 0.05
+GAMMA = 0.995
 HOLD_S = 60.0
 COLUMNS = (("scenario", "arena", 0), ("algo", "algorithm", 0), ("seeds", "seeds", 0),
            ("S", "S (final)", 2), ("hold_min", "min S, last minute", 2),
@@ -41,7 +45,7 @@ def cells(budget: Budget) -> list[Cell]:
     arenas = [s for s in ARENAS if s in budget.scenarios] or ["b"]
     steps = STEPS if budget == FULL else budget.steps
     return [cell(s, ALGO, "best", env=ENV, config=(("total_steps", steps), ("eval_every", 1),
-                                                        ("lr_end", LR_END)),
+                                                        ("lr_end", LR_END), ("gamma", GAMMA)),
                  label="best") for s in arenas]
 
 

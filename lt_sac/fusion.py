@@ -94,14 +94,45 @@ def pretrained_observation(run_dir: str | Path) -> dict:
     return {k: options[k] for k in OBSERVATION_FIELDS if k in options}
 
 
-def check_compatible(pre: Pretrained, obs_size: int, action_size: int, env_options: dict) -> None:
-    """Raise ValueError naming both sides when the pretrained actor cannot act in the target."""
+STACKING_ALGOS = FUSION_ALGOS + ("residual",)
+"""Algorithms whose pretrained actor acts beside the new one, so the target may stack more scans
+(``history``) than the source: the source actor sees the newest of them (``source_view``)."""
+
+
+def observation_mismatch(source: dict, target: dict, algo: str) -> dict:
+    """The observation options (``OBSERVATION_FIELDS``) that keep a pretrained actor from acting
+    in the target, as {option: (source, target)}; empty when it fits. A target ``history`` at
+    least the source's is allowed for ``STACKING_ALGOS``."""
+    diff = {k: (source.get(k), target.get(k)) for k in OBSERVATION_FIELDS
+            if source.get(k) != target.get(k)}
+    if algo in STACKING_ALGOS and "history" in diff:
+        src, dst = (x if x is not None else 1 for x in diff["history"])
+        if dst >= src:
+            del diff["history"]
+    return diff
+
+
+def source_view(source: dict, target: dict, obs_size: int):
+    """``view(obs)``: what the pretrained actor sees of a target observation of ``obs_size``
+    values, ``[scan features x k, heading, distance, v, w]``: the newest ``k_source`` scans' features
+    (they lead) and the four trailing values; the observation itself when ``history`` matches."""
+    k_src, k_dst = source.get("history") or 1, target.get("history") or 1
+    if k_src == k_dst:
+        return lambda obs: obs
+    keep = (obs_size - 4) // k_dst * k_src
+    return lambda obs: jnp.concatenate([obs[..., :keep], obs[..., -4:]], axis=-1)
+
+
+def check_compatible(pre: Pretrained, obs_size: int, action_size: int, env_options: dict,
+                     algo: str = "t-sac") -> None:
+    """Raise ValueError naming both sides when the pretrained actor of ``pre`` cannot act in the
+    target of ``algo``."""
     src_obs = pre.actor[0]["w"].shape[0]
     src_act = pre.actor[-1]["w"].shape[1] // 2
-    src = {k: pre.env_options.get(k) for k in OBSERVATION_FIELDS}
-    dst = {k: env_options.get(k) for k in OBSERVATION_FIELDS}
-    if src_obs != obs_size or src_act != action_size or src != dst:
-        diff = {k: (src[k], dst[k]) for k in OBSERVATION_FIELDS if src[k] != dst[k]}
+    diff = observation_mismatch(pre.env_options, env_options, algo)
+    seen = jax.eval_shape(source_view(pre.env_options, env_options, obs_size),
+                          jax.ShapeDtypeStruct((obs_size,), jnp.float32)).shape[0]
+    if seen != src_obs or src_act != action_size or diff:
         raise ValueError(
             f"pretrained run {pre.run_dir} does not fit the target: observation size {src_obs} vs "
             f"{obs_size}, action size {src_act} vs {action_size}; differing options "
@@ -114,8 +145,9 @@ def fusion_weights(params: Any, obs: jnp.ndarray, w_min, w_max) -> jnp.ndarray:
 
 
 def fusion_agent(pre_actor: Any, obs_size: int, action_size: int, hidden: tuple,
-                 fixed_weight: float | None = None) -> Agent:
-    """The FPTM policy; ``fixed_weight`` replaces w(s) by a constant (1.0: zero-shot)."""
+                 fixed_weight: float | None = None, view=lambda obs: obs) -> Agent:
+    """The FPTM policy; ``fixed_weight`` replaces w(s) by a constant (1.0: zero-shot); the
+    pretrained actor acts on ``view(obs)`` (``source_view``)."""
     sizes_new = (obs_size, *hidden, 2 * action_size)
     sizes_w = (obs_size, hidden[0], hidden[0], action_size)
 
@@ -130,7 +162,7 @@ def fusion_agent(pre_actor: Any, obs_size: int, action_size: int, hidden: tuple,
 
     def blend(p, obs, hyper, a_new):
         w = weights(p, obs, hyper)
-        return w * deterministic_action(pre_actor, obs) + (1.0 - w) * a_new
+        return w * deterministic_action(pre_actor, view(obs)) + (1.0 - w) * a_new
 
     def sample(p, obs, key, hyper):
         a_new, logp = sample_action(p["new"], obs, key)
@@ -142,16 +174,19 @@ def fusion_agent(pre_actor: Any, obs_size: int, action_size: int, hidden: tuple,
     return Agent(init, sample, act, weights=weights)
 
 
-def residual_agent(pre_actor: Any, obs_size: int, action_size: int, hidden: tuple) -> Agent:
-    """``a = clip(a_pre + a_res, -1, 1)``; the log-probability is that of ``a_res``."""
+def residual_agent(pre_actor: Any, obs_size: int, action_size: int, hidden: tuple,
+                   view=lambda obs: obs) -> Agent:
+    """``a = clip(a_pre + a_res, -1, 1)``; the log-probability is that of ``a_res``; the
+    pretrained actor acts on ``view(obs)``."""
     sizes = (obs_size, *hidden, 2 * action_size)
 
     def sample(p, obs, key, hyper):
         a_res, logp = sample_action(p, obs, key)
-        return jnp.clip(deterministic_action(pre_actor, obs) + a_res, -1.0, 1.0), logp
+        return jnp.clip(deterministic_action(pre_actor, view(obs)) + a_res, -1.0, 1.0), logp
 
     def act(p, obs, hyper):
-        return jnp.clip(deterministic_action(pre_actor, obs) + deterministic_action(p, obs), -1.0, 1.0)
+        return jnp.clip(deterministic_action(pre_actor, view(obs)) + deterministic_action(p, obs),
+                        -1.0, 1.0)
 
     return Agent(lambda key: mlp_init(key, sizes), sample, act)
 
@@ -164,16 +199,19 @@ def layer_mask(params: Any, frozen_layers: int) -> Any:
 
 
 def transfer_agent(algo: str, pre: Pretrained, obs_size: int, action_size: int, hidden: tuple,
-                   frozen_layers: int) -> Agent:
-    """The ``Agent`` of transfer algorithm ``algo`` (``TRANSFER_ALGOS``) from ``pre``."""
+                   frozen_layers: int, env_options: dict | None = None) -> Agent:
+    """The ``Agent`` of transfer algorithm ``algo`` (``TRANSFER_ALGOS``) from ``pre`` in a target
+    with ``env_options`` (default: the source's)."""
     from lt_sac.sac import gaussian_agent
 
+    view = source_view(pre.env_options, pre.env_options if env_options is None else env_options,
+                       obs_size)
     if algo in ("t-sac", "lt-sac"):
-        return fusion_agent(pre.actor, obs_size, action_size, hidden)
+        return fusion_agent(pre.actor, obs_size, action_size, hidden, view=view)
     if algo == "zero-shot":
-        return fusion_agent(pre.actor, obs_size, action_size, hidden, fixed_weight=1.0)
+        return fusion_agent(pre.actor, obs_size, action_size, hidden, fixed_weight=1.0, view=view)
     if algo == "residual":
-        return residual_agent(pre.actor, obs_size, action_size, hidden)
+        return residual_agent(pre.actor, obs_size, action_size, hidden, view=view)
     if tuple(hidden) != tuple(pre.hidden):
         raise ValueError(f"{algo} starts from the pretrained networks, so hidden = {tuple(hidden)} "
                          f"must equal the pretrained run's {tuple(pre.hidden)}")

@@ -26,7 +26,7 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 
 from lt_sac.config import ALGOS, PRESETS, SWEEPABLE, TrainConfig, make_config
-from lt_sac.fusion import OBSERVATION_FIELDS, TRANSFER_ALGOS, pretrained_observation
+from lt_sac.fusion import TRANSFER_ALGOS, observation_mismatch, pretrained_observation
 
 CACHE_ENV = "LT_SAC_CACHE_DIR"
 CHECKPOINT, CONFIG, METRICS, SUMMARY = "checkpoint.npz", "config.json", "metrics.jsonl", "summary.json"
@@ -121,9 +121,7 @@ def validate_env(config: TrainConfig) -> None:
         raise UsageError(f"unknown env option(s) {unknown}; allowed: {sorted(fields)}")
     envs.EnvConfig(scenario=config.scenario, **options)
     if config.algo in TRANSFER_ALGOS:
-        source = pretrained_observation(config.pretrained)
-        diff = {k: (source.get(k), options.get(k)) for k in OBSERVATION_FIELDS
-                if source.get(k) != options.get(k)}
+        diff = observation_mismatch(pretrained_observation(config.pretrained), options, config.algo)
         if diff:
             raise UsageError(f"--pretrained {config.pretrained} does not fit --algo {config.algo}: "
                              f"observation options differ (pretrained, target): {diff}")

@@ -91,8 +91,10 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
     hidden = tuple(config.hidden)
     if agent is None and config.algo in TRANSFER_ALGOS:
         pre = load_pretrained(config.pretrained, config.pretrained_run)
-        check_compatible(pre, obs_size, action_size, config.env_options())
-        agent = transfer_agent(config.algo, pre, obs_size, action_size, hidden, config.frozen_layers)
+        options = config.env_options()
+        check_compatible(pre, obs_size, action_size, options, config.algo)
+        agent = transfer_agent(config.algo, pre, obs_size, action_size, hidden, config.frozen_layers,
+                               options)
     agent = agent or gaussian_agent(obs_size, action_size, hidden)
     target_entropy = -float(action_size)
     n = config.num_envs

@@ -169,6 +169,22 @@ def test_incompatible_pretrained_run_names_both_sides(biom_source):
     assert "biom" in out.stderr and "raw" in out.stderr and "Traceback" not in out.stderr
 
 
+def test_a_single_scan_source_acts_on_the_newest_scan_of_a_stacked_target(biom_source):
+    config = _target("residual", biom_source, env=(("history", 3),))
+    trainer = make_trainer(config)
+    pre = load_pretrained(biom_source)
+    obs = jax.jit(jax.vmap(trainer.env.reset))(jax.random.split(jax.random.PRNGKey(0), 8)).obs
+    assert obs.shape == (8, 3 * 32 + 4)
+    params = trainer.agent.init(jax.random.PRNGKey(1))
+    newest = jnp.concatenate([obs[:, :32], obs[:, -4:]], axis=1)  # the source's 36-d view
+    expected = jnp.clip(deterministic_action(pre.actor, newest) + deterministic_action(params, obs),
+                        -1.0, 1.0)
+    np.testing.assert_allclose(trainer.agent.act(params, obs, config.hyper()), expected, atol=1e-6)
+    # Fine-tuning starts from the source's networks, so their input must match exactly.
+    with pytest.raises(ValueError, match=r"'history': \(None, 3\)|'history': \(1, 3\)"):
+        make_trainer(_target("ft-sac", biom_source, env=(("history", 3),)))
+
+
 def test_transfer_without_pretrained_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="pretrained"):
         make_config("fast", algo="t-sac")
