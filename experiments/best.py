@@ -5,8 +5,11 @@ the pretrained L-SAC: best success on (b) and (c)) and of the reward study (``po
 on (c) and (f)), with 4x the step budget, the learning rate decayed linearly to ``LR_END`` of
 its start (``lr_end``: a constant 1e-3 left the policy changing by up to 0.2 success between
 evaluations 10 s apart, all through the run), a longer horizon (``GAMMA``: paths through the
-gaps of (c) take 150-300 steps, beyond the 100-step horizon of gamma = 0.99) and a collision
-penalty of ``COLLISION`` instead of -4 (every failure on (c) and (f) is a collision). Each run evaluates after every chunk; the table
+gaps of (c) take 150-300 steps, beyond the 100-step horizon of gamma = 0.99), a collision
+penalty of ``COLLISION`` instead of -4 (every failure on (c) and (f) is a collision). Stacking 3
+scans (``history = 3``, the pretrained single-scan actor seeing the newest through
+``lt_sac.fusion.source_view``) was tried too: it made each update 1.6x dearer (the 64-wide
+networks' input layer dominates) for +0.01 on (f) at equal steps, so it is left out. Each run evaluates after every chunk; the table
 reports, per arena, the lowest eval success over the evaluations of the last ``HOLD_S`` seconds of
 each seed (100 trials each, so a policy with true success 0.93 still falls below 0.9 in about 20%
 of single evaluations), and the lowest over seeds of each seed's success pooled over those
@@ -28,15 +31,16 @@ ARENAS = ("c", "f")
 ALGO = "residual"
 COLLISION = -10.0
 ENV = (("reward", "potential"), ("collision_reward", COLLISION))
-STEPS = 400_000
-"""About 5 minutes of one 5-seed run on a 2-core CPU (100 k env steps took 75-90 s)."""
+STEPS = 560_000
+"""About 5 minutes of one 5-seed run alone on a 2-core CPU (``--jobs 1``)."""
 LR_END = 0.05
 GAMMA = 0.995
 HOLD_S = 60.0
 COLUMNS = (("scenario", "arena", 0), ("algo", "algorithm", 0), ("seeds", "seeds", 0),
            ("S", "S (final)", 2), ("hold_min", "min S, last minute", 2),
            ("hold_seeds", "seeds >= 0.9 all last minute", 0),
-           ("hold_pooled", "min over seeds of pooled S, last minute", 2),
+           ("hold_pooled", "min over seeds of pooled S, last minute", 3),
+           ("hold_pooled_seeds", "seeds with pooled S >= 0.9", 0),
            ("hold_trials", "trials pooled per seed", 0), ("wall_s", "wall (s)", 0))
 
 
@@ -51,8 +55,8 @@ def cells(budget: Budget) -> list[Cell]:
 
 def hold(rows: list, runs: Path) -> None:
     """Add, per row, the lowest eval success in the last ``HOLD_S`` s of its run (all seeds), how
-    many seeds stayed >= 0.9 at every evaluation of that minute, and the lowest over seeds of the
-    success pooled over that minute's evaluations."""
+    many seeds stayed >= 0.9 at every evaluation of that minute, the lowest over seeds of the
+    success pooled over that minute's evaluations, and how many seeds pooled >= 0.9."""
     for row in rows:
         lines = [json.loads(x) for x in (runs / row["cell"] / "metrics.jsonl").read_text().splitlines() if x]
         end = lines[-1]["wall_time"]
@@ -63,6 +67,7 @@ def hold(rows: list, runs: Path) -> None:
         row["hold_min"] = float(last.min()) if len(last) else float("nan")
         row["hold_seeds"] = int((last >= 0.9).all(axis=0).sum()) if len(last) else 0
         row["hold_pooled"] = float(last.mean(axis=0).min()) if len(last) else float("nan")
+        row["hold_pooled_seeds"] = int((last.mean(axis=0) >= 0.9).sum()) if len(last) else 0
         row["hold_trials"] = len(last) * json.loads((runs / row["cell"] / "config.json").read_text())[
             "config"]["eval_trials"]
 
