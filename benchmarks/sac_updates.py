@@ -256,9 +256,8 @@ def random_transitions(key, n: int) -> dict:
 
 
 def full_ours_buffer(capacity: int, key):
-    from lt_sac.replay import ReplayBuffer, replay_init
+    from lt_sac.replay import ReplayBuffer
 
-    buf = replay_init(transition_example(), capacity)
     data = jax.jit(random_transitions, static_argnums=1)(key, capacity)
     return ReplayBuffer(data, jnp.zeros((), jnp.int32), jnp.asarray(capacity, jnp.int32))
 
@@ -575,7 +574,7 @@ def build(args) -> dict:
         meta["brax"] = f"unavailable: {exc}"
 
     # -- roofline + update loops, interleaved
-    cells, flops = [], {}
+    cells = []
     for n in args.matmul_sizes:
         cells.append(matmul_cell(n))
     small = matmul_cell(256)

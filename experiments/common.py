@@ -55,6 +55,8 @@ class Budget:
     """``TrainConfig`` fields on top of the ``fast`` preset, as ((name, value), ...)."""
     env: tuple = ()
     """Env options of every cell, as ((name, value), ...)."""
+    path_test: bool = True
+    """Run the fixed start-goal path-length test (L); without it L is the success test's."""
 
 
 FULL = Budget(seeds=5, steps=100_000, pretrain_episodes=1500, pretrain_steps=150_000, trials=100,
@@ -64,7 +66,7 @@ QUICK = Budget(seeds=2, steps=600, pretrain_episodes=4, pretrain_steps=600, tria
                overrides=(("hidden", (8,)), ("num_envs", 4), ("chunk_iterations", 25),
                           ("learning_starts", 100), ("batch_size", 16), ("buffer_size", 1000),
                           ("eval_every", 0), ("record_episodes", 0)),
-               env=(("episode_pairs", 16), ("random_layouts", 4)))
+               env=(("episode_pairs", 16), ("random_layouts", 4)), path_test=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,7 +150,7 @@ def _train(args: tuple) -> tuple[str, float]:
                         resume=(run_dir / "checkpoint.npz").is_file(), progress=False)
     if summary["status"] != "finished":
         raise RuntimeError(f"cell {c.name}: {summary['message']}")
-    evaluate_cell((c, runs, budget.trials))
+    evaluate_cell((c, runs, budget))
     return c.name, time.time() - t0
 
 
@@ -185,22 +187,24 @@ def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1
         pending = [c for c in pending if c not in ready]
 
 
-def cached_evaluation(c: Cell, runs: Path, trials: int) -> Optional[dict[str, Any]]:
-    """The cell's evaluation.json when it is newer than its run's summary and has ``trials``."""
+def cached_evaluation(c: Cell, runs: Path, budget: Budget) -> Optional[dict[str, Any]]:
+    """The cell's evaluation.json when it is newer than its run's summary and made with the
+    budget's trials and path test."""
     run_dir = runs / c.name
     cache = run_dir / "evaluation.json"
     if cache.is_file() and cache.stat().st_mtime >= (run_dir / "summary.json").stat().st_mtime:
         report = json.loads(cache.read_text())
-        if report.get("trials") == trials:
+        if report.get("trials") == budget.trials and \
+                report.get("path_tested", True) == budget.path_test:
             return report
     return None
 
 
 def evaluate_cell(args: tuple) -> dict[str, Any]:
-    """``lt_sac.evaluate.evaluate_run`` of the cell of ``args = (cell, runs, trials)``, cached in
+    """``lt_sac.evaluate.evaluate_run`` of the cell of ``args = (cell, runs, budget)``, cached in
     its folder as evaluation.json."""
-    c, runs, trials = args
-    report = cached_evaluation(c, runs, trials)
+    c, runs, budget = args
+    report = cached_evaluation(c, runs, budget)
     if report is not None:
         return report
     from lt_sac.checkpoint import write_atomic
@@ -209,8 +213,9 @@ def evaluate_cell(args: tuple) -> dict[str, Any]:
 
     use_compile_cache()
     run_dir = runs / c.name
-    report = {k: v for k, v in evaluate_run(run_dir, trials).items() if k != "_success_run"}
-    report["trials"] = trials
+    report = {k: v for k, v in evaluate_run(run_dir, budget.trials, path_test=budget.path_test).items()
+              if k != "_success_run"}
+    report["trials"], report["path_tested"] = budget.trials, budget.path_test
     write_atomic(run_dir / "evaluation.json", (json.dumps(strict_json(report), indent=2) + "\n").encode())
     return report
 
@@ -236,7 +241,7 @@ def cell_values(c: Cell, report: dict[str, Any], runs: Path) -> dict[str, list[f
     rs = report["runs"]
     get = lambda f: [float("nan") if f(r) is None else float(f(r)) for r in rs]
     values = {"S": get(lambda r: r["success_test"]["success"]),
-              "L": get(lambda r: r["path_test"]["path_length"]),
+              "L": get(lambda r: (r["path_test"] or r["success_test"])["path_length"]),
               "E_s": get(lambda r: r["convergence_episode"]),
               "R": get(lambda r: r["final_return"]),
               "UEM": get(lambda r: r["uem"]),
@@ -265,9 +270,9 @@ def summary_row(c: Cell, values: dict[str, list[float]]) -> dict[str, Any]:
 
 def evaluate_rows(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1) -> list[dict[str, Any]]:
     """One ``summary_row`` per cell, evaluating ``jobs`` cells at a time."""
-    todo = [c for c in cells if cached_evaluation(c, runs, budget.trials) is None]
-    parallel_map(evaluate_cell, [(c, runs, budget.trials) for c in todo], jobs)
-    reports = [evaluate_cell((c, runs, budget.trials)) for c in cells]  # all cached now
+    todo = [c for c in cells if cached_evaluation(c, runs, budget) is None]
+    parallel_map(evaluate_cell, [(c, runs, budget) for c in todo], jobs)
+    reports = [evaluate_cell((c, runs, budget)) for c in cells]  # all cached now
     return [summary_row(c, cell_values(c, r, runs)) for c, r in zip(cells, reports)]
 
 

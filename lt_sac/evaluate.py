@@ -111,8 +111,10 @@ def final_return(episodes: np.ndarray, returns: np.ndarray, tail: float = 0.1) -
     return float(returns[-n:].sum() / max(episodes[-n:].sum(), 1.0))
 
 
-def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345) -> dict[str, Any]:
-    """Success test, path-length test, SPL and UEM for every run of the folder ``run_dir``.
+def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345,
+                 path_test: bool = True) -> dict[str, Any]:
+    """Success test, path-length test (unless ``path_test`` is False: then ``path_test`` is None
+    and L is the success test's mean path length), SPL and UEM for every run of ``run_dir``.
 
     Raises ValueError naming the file when the folder has no config or checkpoint, or they are
     corrupt."""
@@ -137,7 +139,8 @@ def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345) -> d
     report: dict[str, Any] = {"run_dir": str(run_dir), "scenario": config.scenario,
                               "algo": config.algo, "runs": []}
     tests = {}
-    for test, extra in (("success", ()), ("path", (("fixed_start", True), ("fixed_goal", True)))):
+    fixed = (("fixed_start", True), ("fixed_goal", True))
+    for test, extra in (("success", ()),) + ((("path", fixed),) if path_test else ()):
         cfg = dataclasses.replace(config, env=tuple(config.env) + extra)
         run = Run.evaluator(cfg, runs)
         state, _ = load_checkpoint(run_dir / CHECKPOINT, run.template)
@@ -155,11 +158,13 @@ def evaluate_run(run_dir: str | Path, trials: int = 100, seed: int = 12345) -> d
                     scene, per["start"], per["goal"], env.config.robot_radius)
                     - env.config.goal_radius, 0.0)
         success = summarize_trials(per, dt, shortest)
-        path = summarize_trials({k: v[i] for k, v in tests["path"][1].items()}, dt)
+        path = summarize_trials({k: v[i] for k, v in tests["path"][1].items()}, dt) \
+            if path_test else None
         episodes, successes, returns = training_curve(lines, i) if lines else (np.zeros(0),) * 3
         e_s, converged = convergence_episode(episodes, successes)
         ret = final_return(episodes, returns) if len(episodes) else float("nan")
-        length = path["path_length"] if np.isfinite(path["path_length"]) else success["path_length"]
+        length = path["path_length"] if path and np.isfinite(path["path_length"]) \
+            else success["path_length"]
         score = uem(success["success"], length, ret, e_s) if np.isfinite(length) and np.isfinite(ret) \
             else float("nan")
         report["runs"].append({**r, "success_test": success, "path_test": path,
@@ -207,7 +212,7 @@ def table_rows(reports: Sequence[dict]) -> list[dict[str, Any]]:
 
         rows.append({"scenario": rep["scenario"], "algo": rep["algo"], "runs": len(runs),
                      "S": mean(lambda r: r["success_test"]["success"]),
-                     "L": mean(lambda r: r["path_test"]["path_length"]),
+                     "L": mean(lambda r: (r["path_test"] or r["success_test"])["path_length"]),
                      "E_s": mean(lambda r: r["convergence_episode"]),
                      "R": mean(lambda r: r["final_return"]),
                      "UEM": mean(lambda r: r["uem"]),

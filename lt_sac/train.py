@@ -211,8 +211,8 @@ class Run:
         return result
 
     @staticmethod
-    def _key(config: TrainConfig, runs: list[dict[str, Any]]) -> tuple:
-        return config, json.dumps(runs, sort_keys=True)
+    def _key(config: TrainConfig, runs: list[dict[str, Any]]) -> str:
+        return json.dumps([config.to_dict(), runs], sort_keys=True, default=str)
 
     def keep(self) -> None:
         """Remember this (compiled) run as the last one trained in this process."""
@@ -312,6 +312,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     bar = tqdm(total=config.num_chunks * config.steps_per_chunk, unit="step", unit_scale=True,
                disable=not progress, desc="compiling", dynamic_ncols=True)
     run = Run(config, runs)
+    training = config.algo != "zero-shot"  # zero-shot: nothing to train, no chunk to compile
     start_chunk, env_steps = 0, config.prefill_iterations * config.num_envs
     if resume:
         state, meta = load_checkpoint(run_dir / CHECKPOINT, run.template)
@@ -319,9 +320,10 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
         # fresh one and the chunk returns it).
         state = jax.device_put(state, run.sharding)
         start_chunk, env_steps = meta["chunk"], meta["env_steps"]
-        run.compile()
+        run.compile(training)
     else:
-        state = run.compile(alongside=lambda: jax.block_until_ready(run.init(run.keys, run.hyper)))
+        state = run.compile(training, alongside=lambda: jax.block_until_ready(run.init(run.keys,
+                                                                                    run.hyper)))
     run.keep()
     lines = _read_metrics(run_dir / METRICS, start_chunk)
     episodes_done = np.sum([x["episodes"] for x in lines], axis=0) if lines else np.zeros(len(runs))
@@ -329,7 +331,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     t_start = time.time()
     status, message = "finished", ""
     first_chunk = start_chunk
-    if config.algo == "zero-shot":  # nothing to train: the checkpoint holds the transferred policy
+    if not training:  # the checkpoint holds the transferred policy
         first_chunk = config.num_chunks
         save_checkpoint(run_dir / CHECKPOINT, to_host(state),
                         {"chunk": first_chunk, "env_steps": env_steps})

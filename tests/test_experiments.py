@@ -27,10 +27,11 @@ ENTRY_POINTS = [  # module, files it must write, rows of its table
 ]
 
 
-CHAINS = (("table2", "table3", "table4", "figure8"),
-          ("rewards", "generalisation", "fidelity", "best", "scripted"))
+CHAINS = (("table2", "table3", "table4", "figure8", "best"),
+          ("rewards", "generalisation", "fidelity", "scripted"))
 """After ``pretrain``, two chains of entry points that share no cell (in each, later ones reuse
-earlier runs), run side by side to keep both cores busy."""
+earlier runs), run side by side, one cell at a time each, to keep both cores busy without
+spawning worker pools."""
 assert sorted(sum(CHAINS, ("pretrain",))) == sorted(e[0] for e in ENTRY_POINTS)
 
 
@@ -42,14 +43,14 @@ def folders(tmp_path_factory):
     out, runs = tmp_path_factory.mktemp("results"), tmp_path_factory.mktemp("runs")
     env = {**os.environ, "LT_SAC_CACHE_DIR": str(tmp_path_factory.mktemp("jax-cache"))}
 
-    def run(modules):
+    def run(modules, jobs=1):
         for module in modules:
             done = subprocess.run([sys.executable, "-m", f"experiments.{module}", "--quick",
-                                   "--jobs", "2", "--out", str(out), "--runs", str(runs)],
+                                   "--jobs", str(jobs), "--out", str(out), "--runs", str(runs)],
                                   cwd=ROOT, env=env, capture_output=True, text=True)
             assert done.returncode == 0, f"{module}: {done.stderr[-3000:]}"
 
-    run(["pretrain"])
+    run(["pretrain"], jobs=2)  # its two cells in worker processes, as --jobs N runs them
     with ThreadPoolExecutor(len(CHAINS)) as pool:
         for future in [pool.submit(run, chain) for chain in CHAINS]:
             future.result()
