@@ -1,21 +1,23 @@
 """Our best configuration on the hard arenas: does it reach and hold 0.9 success? The goal: eval
-success >= 0.9 (100 trials) at every evaluation in the last minute of a 5-minute run on (c) and on
-(f), for each of 5 seeds. The configuration combines the best of Table 4 (the residual policy on
-the pretrained L-SAC: best success on (b) and (c)) and of the reward study (``potential``: best
-on (c) and (f)), with 4x the step budget, the learning rate decayed linearly to ``LR_END`` of
-its start (``lr_end``: a constant 1e-3 left the policy changing by up to 0.2 success between
-evaluations 10 s apart, all through the run), a longer horizon (``GAMMA``: paths through the
-gaps of (c) take 150-300 steps, beyond the 100-step horizon of gamma = 0.99), a collision
-penalty of ``COLLISION`` instead of -4 (every failure on (c) and (f) is a collision). Stacking 3
-scans (``history = 3``, the pretrained single-scan actor seeing the newest through
-``lt_sac.fusion.source_view``) was tried too: it made each update 1.6x dearer (the 64-wide
-networks' input layer dominates) for +0.01 on (f) at equal steps, so it is left out. Each run evaluates after every chunk; the table
-reports, per arena, the lowest eval success over the evaluations of the last ``HOLD_S`` seconds of
-each seed (100 trials each, so a policy with true success 0.93 still falls below 0.9 in about 20%
-of single evaluations), and the lowest over seeds of each seed's success pooled over those
-evaluations (several hundred trials).
+success >= 0.9 (100 trials) over the last minute of a 5-minute run on (c) and on (f), for each of
+5 seeds. The configuration combines the best of Table 4 (the residual policy on the pretrained
+L-SAC: best success on (b) and (c)) and of the reward study (``potential``: best on (c) and (f)),
+with the learning rate decayed linearly to ``LR_END`` of its start (``lr_end``: a constant 1e-3
+left the policy changing by up to 0.2 success between evaluations 10 s apart, all through the
+run), a longer horizon (``GAMMA``: paths through the gaps of (c) take 150-300 steps, beyond the
+100-step horizon of gamma = 0.99) and a collision penalty of ``COLLISION`` instead of -4 (every
+failure on (c) and (f) is a collision). Stacking 3 scans (``history = 3``, the pretrained
+single-scan actor seeing the newest through ``lt_sac.fusion.source_view``) was tried too: it made
+each update 1.6x dearer (the 64-wide networks' input layer dominates) for +0.01 on (f) at equal
+steps, so it is left out.
 
-    python -m experiments.best [--quick] [--jobs 2]
+Each run evaluates after every chunk. The table reports, per arena, two readings of "held": the
+lowest single evaluation in the last ``HOLD_S`` seconds and how many seeds stayed >= 0.9 at every
+one (strict: with 100 trials a policy of true success 0.93 still falls below 0.9 in about one
+evaluation in five), and each seed's success pooled over those evaluations (over a thousand
+trials), its lowest over seeds and how many seeds pooled >= 0.9.
+
+    python -m experiments.best [--quick]   # one run at a time, as measured
 """
 from __future__ import annotations
 
@@ -68,8 +70,8 @@ def hold(rows: list, runs: Path) -> None:
         row["hold_seeds"] = int((last >= 0.9).all(axis=0).sum()) if len(last) else 0
         row["hold_pooled"] = float(last.mean(axis=0).min()) if len(last) else float("nan")
         row["hold_pooled_seeds"] = int((last.mean(axis=0) >= 0.9).sum()) if len(last) else 0
-        row["hold_trials"] = len(last) * json.loads((runs / row["cell"] / "config.json").read_text())[
-            "config"]["eval_trials"]
+        config = json.loads((runs / row["cell"] / "config.json").read_text())["config"]
+        row["hold_trials"] = len(last) * config["eval_trials"]
 
 
 def main(argv=None) -> int:

@@ -213,10 +213,11 @@ def evaluate_cell(args: tuple) -> dict[str, Any]:
 
     use_compile_cache()
     run_dir = runs / c.name
-    report = {k: v for k, v in evaluate_run(run_dir, budget.trials, path_test=budget.path_test).items()
-              if k != "_success_run"}
+    report = evaluate_run(run_dir, budget.trials, path_test=budget.path_test)
+    report = {k: v for k, v in report.items() if k != "_success_run"}
     report["trials"], report["path_tested"] = budget.trials, budget.path_test
-    write_atomic(run_dir / "evaluation.json", (json.dumps(strict_json(report), indent=2) + "\n").encode())
+    write_atomic(run_dir / "evaluation.json",
+                 (json.dumps(strict_json(report), indent=2) + "\n").encode())
     return report
 
 
@@ -238,10 +239,12 @@ COLUMNS = ("S", "L", "E_s", "E_s_steps", "R", "UEM", "SPL", "collision_static",
 
 def cell_values(c: Cell, report: dict[str, Any], runs: Path) -> dict[str, list[float]]:
     """Per-seed values of every column of ``COLUMNS`` for one evaluated cell."""
+    from lt_sac.evaluate import run_path_length
+
     rs = report["runs"]
     get = lambda f: [float("nan") if f(r) is None else float(f(r)) for r in rs]
     values = {"S": get(lambda r: r["success_test"]["success"]),
-              "L": get(lambda r: (r["path_test"] or r["success_test"])["path_length"]),
+              "L": get(run_path_length),
               "E_s": get(lambda r: r["convergence_episode"]),
               "R": get(lambda r: r["final_return"]),
               "UEM": get(lambda r: r["uem"]),
@@ -270,10 +273,11 @@ def summary_row(c: Cell, values: dict[str, list[float]]) -> dict[str, Any]:
 
 def evaluate_rows(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1) -> list[dict[str, Any]]:
     """One ``summary_row`` per cell, evaluating ``jobs`` cells at a time."""
-    todo = [c for c in cells if cached_evaluation(c, runs, budget) is None]
-    parallel_map(evaluate_cell, [(c, runs, budget) for c in todo], jobs)
-    reports = [evaluate_cell((c, runs, budget)) for c in cells]  # all cached now
-    return [summary_row(c, cell_values(c, r, runs)) for c, r in zip(cells, reports)]
+    reports = {c.name: cached_evaluation(c, runs, budget) for c in cells}
+    todo = [c for c in cells if reports[c.name] is None]
+    done = parallel_map(evaluate_cell, [(c, runs, budget) for c in todo], jobs)
+    reports.update({c.name: report for c, report in zip(todo, done)})
+    return [summary_row(c, cell_values(c, reports[c.name], runs)) for c in cells]
 
 
 def fmt(x: float, ci: Optional[float] = None, digits: int = 2) -> str:

@@ -200,6 +200,12 @@ def plot_rollout(trainer: Any, data: dict[str, np.ndarray], path: str | Path) ->
     return plot_trajectories(trainer.env, poses, path, goals)
 
 
+def run_path_length(run: dict) -> float:
+    """L of one run of an ``evaluate_run`` report: the path test's mean path length, or the
+    success test's when the path test was not run."""
+    return (run["path_test"] or run["success_test"])["path_length"]
+
+
 def table_rows(reports: Sequence[dict]) -> list[dict[str, Any]]:
     """Table-4 style rows (mean over a folder's runs): scenario, algorithm, S, L, E_s, R, UEM, SPL."""
     rows = []
@@ -212,7 +218,7 @@ def table_rows(reports: Sequence[dict]) -> list[dict[str, Any]]:
 
         rows.append({"scenario": rep["scenario"], "algo": rep["algo"], "runs": len(runs),
                      "S": mean(lambda r: r["success_test"]["success"]),
-                     "L": mean(lambda r: (r["path_test"] or r["success_test"])["path_length"]),
+                     "L": mean(run_path_length),
                      "E_s": mean(lambda r: r["convergence_episode"]),
                      "R": mean(lambda r: r["final_return"]),
                      "UEM": mean(lambda r: r["uem"]),
