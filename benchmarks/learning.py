@@ -21,7 +21,9 @@ Runs (budgets are flags):
 
 - (a), ``fast`` preset, seeds 0, 1, 2 one at a time, each a ``--budget-a`` (300 s) run: the
   time / env steps / updates at the first evaluation with success >= 0.9, and whether it held:
-  the minimum eval success over the evaluations after that one.
+  the minimum eval success over the evaluations after that one (strict reading: with 100
+  trials a policy of true success 0.95 still scores below 0.9 in about one evaluation in
+  ninety, one of 0.93 in one of eleven), and the success pooled over all of them (thousands of trials).
 - (a), ``fast`` preset, 8 seeds vmapped in one compile (a sweep of 8 runs, as ``--seeds 8``),
   one ``--budget-a`` run: the same per seed
   (wall-clock of the shared run), and when all 8 had reached 0.9.
@@ -150,7 +152,8 @@ def worker(spec: dict) -> dict:
 
 def summarise(history: list, n: int) -> dict:
     """Per seed: first evaluation at >= THRESHOLD (wall, env steps, updates), min success after
-    it, best success; plus when every seed had reached it."""
+    it and pooled over the evaluations after it, best success; plus when every seed had reached
+    it."""
     per = []
     for i in range(n):
         succ = [h["eval_success"][i] for h in history]
@@ -165,7 +168,9 @@ def summarise(history: list, n: int) -> dict:
             env_steps_to_threshold=history[first]["env_steps"] if first is not None else None,
             updates_to_threshold=history[first]["updates"] if first is not None else None,
             evals_after=len(rest), min_success_after=min(rest) if rest else None,
-            held=(min(rest) >= THRESHOLD) if rest else None))
+            pooled_success_after=sum(rest) / len(rest) if rest else None,
+            held=(min(rest) >= THRESHOLD) if rest else None,
+            held_pooled=(sum(rest) / len(rest) >= THRESHOLD) if rest else None))
     out = dict(per_seed=per, threshold=THRESHOLD)
     if per and all(p["reached"] for p in per):
         idx = max(next(j for j, h in enumerate(history) if h["eval_success"][i] >= THRESHOLD)
@@ -227,7 +232,7 @@ def print_report(result: dict) -> None:
           f"success = deterministic eval, {m['eval_trials']} trials after every chunk; persistent "
           f"compilation cache off; wall = from building the run (lt_sac.train.Run), compile included")
     head = (f"{'run':<16} {'seed':>4} | {'t->0.9':>7} {'train':>6} {'steps->0.9':>10} {'upd->0.9':>8} "
-            f"| {'min after':>9} {'#ev':>3} {'best':>5} {'final':>5} | {'compile':>7} {'wall':>6} "
+            f"| {'min after':>9} {'pooled':>6} {'#ev':>3} {'best':>5} {'final':>5} | {'compile':>7} {'wall':>6} "
             f"{'upd/s':>6} {'cpu':>4} {'load':>9}")
     print(head)
     print("-" * len(head))
@@ -244,11 +249,12 @@ def print_report(result: dict) -> None:
                      f"{p['env_steps_to_threshold']:>10,} {p['updates_to_threshold']:>8,}") if reach \
                 else f"{'never':>7} {'-':>6} {'-':>10} {'-':>8}"
             after = "-" if p["min_success_after"] is None else f"{p['min_success_after']:.2f}"
+            pooled = "-" if p.get("pooled_success_after") is None else f"{p['pooled_success_after']:.3f}"
             ups = "-" if r["updates_per_s"] is None else f"{r['updates_per_s']:.0f}"
             tail = (f"{r['compile_s']:6.1f}s {r['wall_s']:5.0f}s {ups:>6} "
                     f"{r['cpu_share']:4.2f} {r['loadavg_1min'][0]:4.1f}-{r['loadavg_1min'][1]:<4.1f}") \
                 if i == 0 else ""
-            print(f"{name if i == 0 else '':<16} {seed:>4} | {cells} | {after:>9} {p['evals_after']:>3} "
+            print(f"{name if i == 0 else '':<16} {seed:>4} | {cells} | {after:>9} {pooled:>6} {p['evals_after']:>3} "
                   f"{p['best_success']:5.2f} {p['final_success']:5.2f} | {tail}")
         if "all_reached_wall_s" in r["summary"] and len(seeds) > 1:
             print(f"{'':<16}  all | {r['summary']['all_reached_wall_s']:6.1f}s (all {len(seeds)} seeds "
@@ -256,7 +262,7 @@ def print_report(result: dict) -> None:
     print()
     print("t->0.9: wall-clock from building the run to the first eval >= 0.9 (compile, prefill, chunks "
           "and evals included); train: chunk seconds only; min after: lowest eval success over "
-          "the later evals (#ev) of the run; upd/s: updates (all vmapped seeds) per training second;"
+          "the later evals (#ev) of the run; pooled: their mean; upd/s: updates (all vmapped seeds) per training second;"
           " cpu: CPU-seconds per wall second; load: 1-min load average at start-end")
     print(f"total wall {m['wall_s']:.0f} s; JSON: {m['out']}")
 

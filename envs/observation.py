@@ -85,25 +85,29 @@ def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
     return Observer("biom", members, 4 * len(members), history)
 
 
-def bitonic_sort(values: jnp.ndarray) -> jnp.ndarray:
-    """``values`` sorted along the last axis, whose length must be a power of two.
+def bitonic_sort(values: jnp.ndarray, axis: int = -1) -> jnp.ndarray:
+    """``values`` sorted along ``axis``, whose length must be a power of two.
 
     A bitonic sorting network: log2(n) (log2(n) + 1) / 2 stages of elementwise min/max between
     the two halves of reshaped blocks, so it vectorises under ``vmap`` (``jnp.sort`` runs row by
-    row on CPU) and needs no gather."""
-    n = values.shape[-1]
+    row on CPU) and needs no gather. The axes after ``axis`` stay innermost, so sorting a short
+    axis of a (..., n, N) array runs on vectors of length N."""
+    axis = axis % values.ndim
+    n, lead, trail = values.shape[axis], values.shape[:axis], values.shape[axis + 1:]
     if n & (n - 1):
         raise ValueError(f"bitonic_sort needs a power-of-two length, got {n}")
-    lead, x, k = values.shape[:-1], values, 2
+    x, k = values, 2
     while k <= n:
         j = k // 2
         while j >= 1:
-            halves = x.reshape(lead + (n // (2 * j), 2, j))
-            a, b = halves[..., 0, :], halves[..., 1, :]
+            halves = x.reshape(lead + (n // (2 * j), 2, j) + trail)
+            a = jax.lax.index_in_dim(halves, 0, axis + 1, keepdims=False)
+            b = jax.lax.index_in_dim(halves, 1, axis + 1, keepdims=False)
             lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
-            ascending = jnp.asarray((np.arange(n // (2 * j)) * 2 * j) & k == 0)[:, None]
-            x = jnp.stack([jnp.where(ascending, lo, hi), jnp.where(ascending, hi, lo)],
-                          axis=-2).reshape(lead + (n,))
+            ascending = ((np.arange(n // (2 * j)) * 2 * j) & k == 0).reshape((-1, 1) + (1,) * len(trail))
+            if not ascending.all():
+                lo, hi = jnp.where(ascending, lo, hi), jnp.where(ascending, hi, lo)
+            x = jnp.stack([lo, hi], axis=axis + 1).reshape(values.shape)
             j //= 2
         k *= 2
     return x
@@ -111,6 +115,36 @@ def bitonic_sort(values: jnp.ndarray) -> jnp.ndarray:
 
 def _padded_size(n: int) -> int:
     return 1 << (n - 1).bit_length()
+
+
+def _beams_first_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp.ndarray:
+    """(R, 4, N) statistics of ``ranges`` (N, B), computed with the N scans innermost."""
+    sizes = [_padded_size(len(idx)) for idx in members]
+    groups = {p: [r for r, q in enumerate(sizes) if q == p] for p in sorted(set(sizes))}
+    order = [r for rs in groups.values() for r in rs]
+    offsets = np.cumsum([0] + [sizes[r] for r in order])
+    layout = np.zeros((offsets[-1], ranges.shape[-1]), np.float32)
+    pad = np.full((offsets[-1], 1), np.inf, np.float32)
+    for r, start in zip(order, offsets):
+        idx = members[r]
+        layout[start + np.arange(len(idx)), idx] = 1.0
+        pad[start:start + len(idx)] = 0.0
+    grouped = jnp.einsum("pb,nb->pn", jnp.asarray(layout), ranges,
+                         precision=jax.lax.Precision.HIGHEST) + pad
+
+    blocks, begin = [], 0
+    for p, rs in groups.items():
+        n = np.array([len(members[r]) for r in rs])[:, None, None]  # (G, 1, 1)
+        ranked = bitonic_sort(grouped[begin:begin + p * len(rs)].reshape(len(rs), p, -1), axis=1)
+        begin += p * len(rs)
+        position = np.arange(p)[None, :, None]
+        valid = position < n  # the region's beams, sorted first
+        mean = jnp.sum(jnp.where(valid, ranked, 0.0), axis=1, keepdims=True) / n
+        var = jnp.sum(jnp.where(valid, jnp.square(ranked - mean), 0.0), axis=1) / n[:, 0]
+        middle = (position == (n - 1) // 2) | (position == n // 2)
+        median = jnp.sum(jnp.where(middle, ranked, 0.0), axis=1) / middle.sum(axis=1)
+        blocks.append(jnp.stack([ranked[:, 0], mean[:, 0], jnp.sqrt(var), median], axis=1))
+    return jnp.concatenate(blocks, axis=0)[np.argsort(order)]  # regions back in their order
 
 
 def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp.ndarray:
@@ -122,32 +156,23 @@ def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp
     sorted by ``bitonic_sort``, from which all four statistics are read with constant masks (the
     +inf pads sort last), so the cost is per block, not per region. The product also makes XLA
     materialise the scan once: read by slices or gathers directly, XLA fuses the whole ray cast
-    into every consumer and recomputes it for each (BIOM steps were 5-30x slower than raw)."""
-    sizes = [_padded_size(len(idx)) for idx in members]
-    groups = {p: [r for r, q in enumerate(sizes) if q == p] for p in sorted(set(sizes))}
-    order = [r for rs in groups.values() for r in rs]
-    offsets = np.cumsum([0] + [sizes[r] for r in order])
-    layout = np.zeros((ranges.shape[-1], offsets[-1]), np.float32)
-    pad = np.full(offsets[-1], np.inf, np.float32)
-    for r, start in zip(order, offsets):
-        idx = members[r]
-        layout[idx, start + np.arange(len(idx))] = 1.0
-        pad[start:start + len(idx)] = 0.0
-    grouped = jnp.matmul(ranges, jnp.asarray(layout), precision=jax.lax.Precision.HIGHEST) + pad
+    into every consumer and recomputes it for each (BIOM steps were 5-30x slower than raw).
 
-    lead, blocks, begin = ranges.shape[:-1], [], 0
-    for p, rs in groups.items():
-        n = np.array([len(members[r]) for r in rs])
-        ranked = bitonic_sort(grouped[..., begin:begin + p * len(rs)].reshape(lead + (len(rs), p)))
-        begin += p * len(rs)
-        valid = np.arange(p) < n[:, None]  # (G, p): the region's beams, sorted first
-        mean = jnp.sum(jnp.where(valid, ranked, 0.0), axis=-1) / n
-        var = jnp.sum(jnp.where(valid, jnp.square(ranked - mean[..., None]), 0.0), axis=-1) / n
-        middle = (np.arange(p) == ((n - 1) // 2)[:, None]) | (np.arange(p) == (n // 2)[:, None])
-        median = jnp.sum(jnp.where(middle, ranked, 0.0), axis=-1) / middle.sum(axis=-1)
-        blocks.append(jnp.stack([ranked[..., 0], mean, jnp.sqrt(var), median], axis=-1))
-    stats = jnp.concatenate(blocks, axis=-2)  # regions in ``order``
-    return stats[..., np.argsort(order), :]
+    The work runs with the scans innermost, (beams, scans), so every min/max acts on vectors as
+    long as the batch: under ``vmap`` (a ``custom_vmap`` rule) the batch of scans is computed in
+    one call rather than scan by scan, which was 1.7-2.4x slower (beams innermost leaves vectors
+    of 1-32 lanes)."""
+    @jax.custom_batching.custom_vmap
+    def statistics(scans: jnp.ndarray) -> jnp.ndarray:
+        flat = scans.reshape(-1, scans.shape[-1])
+        stats = jnp.transpose(_beams_first_statistics(flat, members), (2, 0, 1))
+        return stats.reshape(scans.shape[:-1] + stats.shape[1:])
+
+    @statistics.def_vmap
+    def _batched(axis_size: int, in_batched: list[bool], scans: jnp.ndarray):
+        return (region_statistics(scans, members), True) if in_batched[0] else (statistics(scans), False)
+
+    return statistics(ranges)
 
 
 def scan_features(observer: Observer, ranges: jnp.ndarray, range_max: float) -> jnp.ndarray:

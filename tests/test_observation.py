@@ -1,5 +1,6 @@
 """Observations: hand-computed BIOM statistics on crafted scans, region membership (including the
 +-180 degree seam), the documented dimensions, bounds on random states, and input errors."""
+import functools
 import math
 
 import jax
@@ -66,12 +67,26 @@ def test_region_statistics_batched():
     np.testing.assert_allclose(stats[2], [[2.0, 2.0, 0.0, 2.0]] * 4, atol=1e-6)
 
 
+
+def test_region_statistics_under_vmap_match_one_scan_at_a_time():
+    """The custom_vmap rule (batch computed with the scans innermost) under one and two vmaps,
+    and a vmap over something else with the scan unbatched, equal scan-by-scan results."""
+    ranges = jnp.asarray(np.random.default_rng(0).uniform(0.12, 3.5, (2, 3, 60)), jnp.float32)
+    members = region_members(lidar.beam_angles(60, 2 * math.pi), STATIC_REGIONS)
+    one = np.stack([[np.asarray(region_statistics(r, members)) for r in row] for row in ranges])
+    stats = functools.partial(region_statistics, members=members)
+    np.testing.assert_allclose(np.asarray(jax.vmap(stats)(ranges[0])), one[0], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(jax.vmap(stats)))(ranges)), one, atol=1e-6)
+    scaled = jax.vmap(lambda s: stats(ranges[0, 1]) * s)(jnp.arange(2.0))
+    np.testing.assert_allclose(np.asarray(scaled)[1], one[0, 1], atol=1e-6)
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 5), st.integers(0, 2**31 - 1))
 def test_bitonic_sort_matches_numpy_with_ties(log_n, seed):
     rng = np.random.default_rng(seed)
     x = rng.integers(0, 4, (3, 2 ** log_n)).astype(np.float32)  # few values: many ties
     np.testing.assert_array_equal(np.asarray(bitonic_sort(jnp.asarray(x))), np.sort(x, axis=-1))
+    np.testing.assert_array_equal(np.asarray(bitonic_sort(jnp.asarray(x.T), axis=0)), np.sort(x.T, axis=0))
 
 
 def test_bitonic_sort_rejects_other_lengths():
