@@ -166,9 +166,9 @@ def parallel_map(f: Callable, items: Sequence, jobs: int) -> list:
 
 
 def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1,
-                log: Callable[[str], None] = print) -> None:
+                log: Callable[[str], None] = print) -> int:
     """Train every cell of ``cells`` (and the source cells they transfer from) that has not
-    finished, sources first; ``jobs`` cells at a time."""
+    finished, sources first; ``jobs`` cells at a time. Returns how many cells it trained."""
     todo: dict[str, Cell] = {}
 
     def add(c: Cell):
@@ -179,12 +179,14 @@ def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1
     for c in cells:
         add(c)
     pending = [c for c in todo.values() if not is_finished(runs / c.name)]
+    trained = len(pending)
     while pending:
         ready = [c for c in pending if c.pretrained is None or is_finished(runs / c.pretrained.name)]
         log(f"training {len(ready)} cell(s): {', '.join(c.name for c in ready)}")
         for name, seconds in parallel_map(_train, [(c, budget, runs) for c in ready], jobs):
             log(f"  {name}: {seconds:.0f} s")
         pending = [c for c in pending if c not in ready]
+    return trained
 
 
 def cached_evaluation(c: Cell, runs: Path, budget: Budget) -> Optional[dict[str, Any]]:
@@ -355,9 +357,11 @@ def setup(args: argparse.Namespace) -> tuple[Budget, Path, Path]:
     return budget, out, runs
 
 
-def write_timing(out: Path, name: str, seconds: float) -> None:
+def write_timing(out: Path, name: str, seconds: float, replace: bool = True) -> None:
     """Record the wall-clock of an experiment (and the machine) in ``out``/timings.json, under an
-    exclusive lock, so that entry points run side by side do not drop each other's entries."""
+    exclusive lock, so that entry points run side by side do not drop each other's entries.
+    ``replace=False`` keeps an existing entry (a re-run that trained nothing, only re-read its
+    finished runs, says nothing about the experiment's cost)."""
     import fcntl
     import platform
 
@@ -370,6 +374,8 @@ def write_timing(out: Path, name: str, seconds: float) -> None:
     with open(out / ".timings.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         timings = json.loads(path.read_text()) if path.is_file() else {}
+        if not replace and name in timings:
+            return
         timings[name] = {"seconds": round(seconds, 1), "cpus": os.cpu_count(),
                          "machine": models[0] if models else platform.machine(),
                          "date": time.strftime("%Y-%m-%d")}
@@ -407,7 +413,7 @@ def run_table(argv: Optional[Sequence[str]], name: str, title: str,
     budget, out, runs = setup(args)
     t0 = time.time()
     cells = make_cells(budget)
-    train_cells(cells, budget, runs, args.jobs)
+    trained = train_cells(cells, budget, runs, args.jobs)
     rows = evaluate_rows(cells, budget, runs, args.jobs)
     if paper:
         attach_paper(rows, paper)
@@ -420,6 +426,6 @@ def run_table(argv: Optional[Sequence[str]], name: str, title: str,
                         out / f"{figure}_{scenario}.png")
     if after is not None:
         after(rows, out)
-    write_timing(out, name, time.time() - t0)
+    write_timing(out, name, time.time() - t0, replace=trained > 0)
     print(f"{name}: {out / name}.md ({time.time() - t0:.0f} s)")
     return rows

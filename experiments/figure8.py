@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     t0 = time.time()
     arenas = [s for s in TARGETS if s in budget.scenarios]
     cells = [cell(s, a) for a in ALGOS for s in arenas]
-    train_cells(cells, budget, runs, args.jobs)
+    trained = train_cells(cells, budget, runs, args.jobs)
 
     from lt_sac.evaluate import episode_paths
     from lt_sac.plots import plot_trajectory_grid
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         env, data = record(c, budget, runs, out / f"figure8_{c.name}.mcap")
         panels.append((env, *episode_paths(data), f"{c.algo.upper()} ({c.scenario})"))
     plot_trajectory_grid(panels, out / "figure8.png", columns=len(arenas))
-    write_timing(out, "figure8", time.time() - t0)
+    write_timing(out, "figure8", time.time() - t0, replace=trained > 0)
     print(f"figure8: {out / 'figure8.png'}")
     return 0
 

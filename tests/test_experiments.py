@@ -105,3 +105,15 @@ def test_paper_reward_reading_reaches_every_cell_and_its_source(tmp_path):
     # A cell that sets the heading term itself keeps it.
     own = cell("a", "sac", "x", env=(("heading_offset", 1.0),))
     assert config_of(own, budget, runs).env_options()["heading_offset"] == 1.0
+
+
+def test_a_rerun_that_trained_nothing_keeps_the_recorded_timing(tmp_path):
+    from experiments.common import write_timing
+
+    write_timing(tmp_path, "table2", 640.0)
+    write_timing(tmp_path, "table2", 3.0, replace=False)  # every cell already finished
+    write_timing(tmp_path, "table3", 4.0, replace=False)  # no entry yet: recorded
+    timings = json.loads((tmp_path / "timings.json").read_text())
+    assert (timings["table2"]["seconds"], timings["table3"]["seconds"]) == (640.0, 4.0)
+    write_timing(tmp_path, "table2", 700.0)  # a run that trained replaces it
+    assert json.loads((tmp_path / "timings.json").read_text())["table2"]["seconds"] == 700.0
