@@ -33,7 +33,7 @@ ARENAS = ("c", "f")
 ALGO = "residual"
 COLLISION = -10.0
 ENV = (("reward", "potential"), ("collision_reward", COLLISION))
-STEPS = 560_000
+STEPS = 600_000
 """About 5 minutes of one 5-seed run alone on a 2-core CPU (``--jobs 1``)."""
 LR_END = 0.05
 GAMMA = 0.995
