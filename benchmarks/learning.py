@@ -159,6 +159,7 @@ def summarise(history: list, n: int) -> dict:
         succ = [h["eval_success"][i] for h in history]
         first = next((j for j, s in enumerate(succ) if s >= THRESHOLD), None)
         rest = succ[first + 1:] if first is not None else []
+        pooled = sum(rest) / len(rest) if rest else None
         per.append(dict(
             seed_index=i, best_success=max(succ) if succ else None,
             final_success=succ[-1] if succ else None,
@@ -168,9 +169,9 @@ def summarise(history: list, n: int) -> dict:
             env_steps_to_threshold=history[first]["env_steps"] if first is not None else None,
             updates_to_threshold=history[first]["updates"] if first is not None else None,
             evals_after=len(rest), min_success_after=min(rest) if rest else None,
-            pooled_success_after=sum(rest) / len(rest) if rest else None,
+            pooled_success_after=pooled,
             held=(min(rest) >= THRESHOLD) if rest else None,
-            held_pooled=(sum(rest) / len(rest) >= THRESHOLD) if rest else None))
+            held_pooled=(pooled >= THRESHOLD) if rest else None))
     out = dict(per_seed=per, threshold=THRESHOLD)
     if per and all(p["reached"] for p in per):
         idx = max(next(j for j, h in enumerate(history) if h["eval_success"][i] >= THRESHOLD)

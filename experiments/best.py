@@ -14,7 +14,7 @@ steps, so it is left out.
 Each run evaluates after every chunk. The table reports, per arena, two readings of "held": the
 lowest single evaluation in the last ``HOLD_S`` seconds and how many seeds stayed >= 0.9 at every
 one (strict: with 100 trials a policy of true success 0.93 still falls below 0.9 in about one
-evaluation in five), and each seed's success pooled over those evaluations (over a thousand
+evaluation in eleven), and each seed's success pooled over those evaluations (over a thousand
 trials), its lowest over seeds and how many seeds pooled >= 0.9.
 
     python -m experiments.best [--quick]   # one run at a time, as measured
