@@ -8,12 +8,12 @@
 ``NavEnv`` subclasses ``brax.envs.base.Env`` and is registered with brax as ``lt_sac_nav`` (its
 keyword ``scenario`` picks the arena). Options are the fields of ``EnvConfig``.
 """
-from brax import envs as _brax_envs
-
-from envs.config import OUTCOMES, EnvConfig
+from envs.brax_api import register_environment
+from envs.config import OUTCOMES, SUCCESS, EnvConfig
 from envs.nav_env import METRIC_KEYS, NavEnv, SimState, make
 from envs.scenarios import NAMES as SCENARIOS
 
-_brax_envs.register_environment("lt_sac_nav", NavEnv)
+register_environment("lt_sac_nav", NavEnv)
 
-__all__ = ["EnvConfig", "METRIC_KEYS", "NavEnv", "OUTCOMES", "SCENARIOS", "SimState", "make"]
+__all__ = ["EnvConfig", "METRIC_KEYS", "NavEnv", "OUTCOMES", "SCENARIOS", "SUCCESS", "SimState",
+           "make"]

@@ -1,7 +1,7 @@
 """``EnvConfig``: every option of the navigation env, its default and where the default comes from.
 
 Sources: [P] the paper (Table 1, Sec. 3-4), [T] the TurtleBot3 Burger / LDS-01 data sheets,
-[D] ../shared/DESIGN.md, [O] our choice (documented here). All fields are static (hashable): the
+[D] the project's design decisions (README, "The simulator"), [O] our choice (documented here). All fields are static (hashable): the
 env compiles once per config; one compiled step serves every scene of its pool.
 """
 from __future__ import annotations
@@ -14,6 +14,7 @@ from envs import observation, reward, scenarios
 
 OUTCOMES = ("running", "success", "collision_static", "collision_moving", "timeout", "stagnation")
 """Episode outcome codes, ``info["outcome"]`` indexes this tuple (0 while the episode runs)."""
+SUCCESS = OUTCOMES.index("success")
 
 
 @dataclasses.dataclass(frozen=True)

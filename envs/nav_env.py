@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax.envs.base import Env, State
+from envs.brax_api import Env, State
 
 from envs import lidar, observation, reward, robot
 from envs.config import EnvConfig

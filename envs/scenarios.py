@@ -1,6 +1,7 @@
 """The six arenas (a)-(f) of the paper, procedural ``random`` layouts, and episode pools.
 
-Layouts (a)-(f) come from ``data/scenarios.json`` (a copy of ``../shared/scenarios.json``). A
+Layouts (a)-(f) come from ``envs/data/scenarios.json`` (its ``_motions`` entry documents the
+mover scripts). A
 ``random`` layout has a configurable number of static circles, static boxes and movers, drawn
 uniformly and rejected unless its free space is connected; a pool of them is generated once, with a
 NumPy seed, when the env is made.

@@ -5,7 +5,7 @@ padded to fixed slot counts (``Slots``); a padded slot is a zero-size shape park
 the hot loops need no mask (its rays miss or hit beyond the LiDAR range, its clearance is huge),
 while ``*_active`` says which slots are real for viewers and tests.
 
-Motion scripts (``../shared/scenarios.json``): every mover follows a closed path parameterised by
+Motion scripts (``envs/data/scenarios.json``, ``_motions``): every mover follows a closed path parameterised by
 arc length ``s`` (metres), ``s(t) = (s0 + u + v t) mod L``, where ``u`` is the per-episode random
 offset. A ping-pong A<->B is the closed polyline A->B->A (``L = 2|AB|``), a loop is a closed
 polyline, and an orbit is a circle of radius ``|R|`` (``R < 0`` turns clockwise).

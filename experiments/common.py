@@ -22,14 +22,29 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import fcntl
 import json
+import multiprocessing
 import os
+import platform
+import shlex
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
+
+from lt_sac.checkpoint import write_atomic
+from lt_sac.config import make_config
+from lt_sac.evaluation import evaluate_run, path_length
+from lt_sac.plots import plot_training_curves
+from lt_sac.runfolder import (CHECKPOINT, EVALUATION, SUMMARY, is_finished, read_metrics,
+                              with_source, write_json)
+from lt_sac.scoring import mean_ci95
+from lt_sac.sweep import enable_cache
+from lt_sac.training_loop import train_run
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -108,8 +123,6 @@ def pretrain_cell(scenario: str, algo: str) -> Cell:
 
 def config_of(c: Cell, budget: Budget, runs: Path):
     """The ``TrainConfig`` of cell ``c`` under ``budget`` with run folders in ``runs``."""
-    from lt_sac.config import make_config
-
     env = {**dict(budget.env), **dict(c.env)}
     kw: dict[str, Any] = dict(scenario=c.scenario, algo=c.algo, seeds=budget.seeds,
                               eval_trials=budget.trials, env=tuple(sorted(env.items())))
@@ -124,61 +137,50 @@ def config_of(c: Cell, budget: Budget, runs: Path):
     return make_config("fast", **kw)
 
 
-def is_finished(run_dir: Path) -> bool:
-    path = run_dir / "summary.json"
-    return path.is_file() and json.loads(path.read_text()).get("status") == "finished"
-
-
-def use_compile_cache() -> None:
-    """JAX's persistent compilation cache as ``python -m lt_sac.train`` uses it (its folder is
-    ``$LT_SAC_CACHE_DIR`` if set), so cells with the same programs compile once."""
-    from lt_sac.train import enable_cache
-
-    enable_cache(argparse.Namespace(cache_dir=None, no_cache=False))
-
-
 def _train(args: tuple) -> tuple[str, float]:
     """Train one cell and evaluate it (worker-process entry; the evaluation reuses the training's
     compiled programs); returns (name, seconds)."""
     c, budget, runs = args
-    from lt_sac.train import train_run
-
-    use_compile_cache()
+    enable_cache()  # as python -m lt_sac.train: cells with the same programs compile once
     run_dir = runs / c.name
     t0 = time.time()
-    summary = train_run(config_of(c, budget, runs), {}, run_dir,
-                        resume=(run_dir / "checkpoint.npz").is_file(), progress=False)
-    if summary["status"] != "finished":
-        raise RuntimeError(f"cell {c.name}: {summary['message']}")
-    evaluate_cell((c, runs, budget))
+    trained = train_run(with_source(config_of(c, budget, runs)), {}, run_dir,
+                        resume=(run_dir / CHECKPOINT).is_file(), progress=False)
+    if trained.summary["status"] != "finished":
+        raise RuntimeError(f"cell {c.name}: {trained.summary['message']}")
+    evaluate_cell((c, runs, budget), compiled=trained.sweep)
     return c.name, time.time() - t0
 
 
 def parallel_map(f: Callable, items: Sequence, jobs: int) -> list:
     """``[f(x) for x in items]``, in ``jobs`` spawned worker processes when ``jobs > 1``."""
     if jobs > 1 and len(items) > 1:
-        import multiprocessing
-
         with ProcessPoolExecutor(min(jobs, len(items)),
                                  mp_context=multiprocessing.get_context("spawn")) as pool:
             return list(pool.map(f, items))
     return [f(x) for x in items]
 
 
-def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1,
-                log: Callable[[str], None] = print) -> int:
-    """Train every cell of ``cells`` (and the source cells they transfer from) that has not
-    finished, sources first; ``jobs`` cells at a time. Returns how many cells it trained."""
-    todo: dict[str, Cell] = {}
+def with_sources(cells: Sequence[Cell]) -> list[Cell]:
+    """``cells`` and the source cells they transfer from, each once, every source before the cells
+    that need it: the grid of an entry point, in the order ``--list`` numbers it."""
+    grid: dict[str, Cell] = {}
 
     def add(c: Cell):
         if c.pretrained is not None:
             add(c.pretrained)
-        todo.setdefault(c.name, c)
+        grid.setdefault(c.name, c)
 
     for c in cells:
         add(c)
-    pending = [c for c in todo.values() if not is_finished(runs / c.name)]
+    return list(grid.values())
+
+
+def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1,
+                log: Callable[[str], None] = print) -> int:
+    """Train every cell of ``cells`` (and the source cells they transfer from) that has not
+    finished, sources first; ``jobs`` cells at a time. Returns how many cells it trained."""
+    pending = [c for c in with_sources(cells) if not is_finished(runs / c.name)]
     trained = len(pending)
     while pending:
         ready = [c for c in pending if c.pretrained is None or is_finished(runs / c.pretrained.name)]
@@ -189,12 +191,37 @@ def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1
     return trained
 
 
+CLI_FLAGS = {"scenario": "--scenario", "algo": "--algo", "seeds": "--seeds",
+             "pretrained": "--pretrained"}
+"""Config fields with a flag of their own in ``python -m lt_sac.train``; others go as ``--set``."""
+
+
+def train_command(c: Cell, budget: Budget, runs: Path) -> list[str]:
+    """The ``python -m lt_sac.train`` command (argv) that trains cell ``c`` into ``runs/<name>``:
+    its config (``config_of``) as flags, ``--set`` for every field off the preset's defaults and
+    ``--env`` for every env option."""
+    config = config_of(c, budget, runs)
+    base = make_config(config.preset)
+    argv = [sys.executable.rsplit("/", 1)[-1], "-m", "lt_sac.train", "--preset", config.preset]
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if field.name in ("preset", "env", "source_env") or value is None:
+            continue
+        if field.name in CLI_FLAGS:
+            argv += [CLI_FLAGS[field.name], str(value)]
+        elif value != getattr(base, field.name):
+            argv += ["--set", f"{field.name}={json.dumps(value)}"]
+    for name, value in config.env:
+        argv += ["--env", f"{name}={json.dumps(value)}"]
+    return argv + ["--out", str(runs / c.name), "--quiet"]
+
+
 def cached_evaluation(c: Cell, runs: Path, budget: Budget) -> Optional[dict[str, Any]]:
     """The cell's evaluation.json when it is newer than its run's summary and made with the
     budget's trials and path test."""
     run_dir = runs / c.name
-    cache = run_dir / "evaluation.json"
-    if cache.is_file() and cache.stat().st_mtime >= (run_dir / "summary.json").stat().st_mtime:
+    cache = run_dir / EVALUATION
+    if cache.is_file() and cache.stat().st_mtime >= (run_dir / SUMMARY).stat().st_mtime:
         report = json.loads(cache.read_text())
         if report.get("trials") == budget.trials and \
                 report.get("path_tested", True) == budget.path_test:
@@ -202,31 +229,25 @@ def cached_evaluation(c: Cell, runs: Path, budget: Budget) -> Optional[dict[str,
     return None
 
 
-def evaluate_cell(args: tuple) -> dict[str, Any]:
-    """``lt_sac.evaluate.evaluate_run`` of the cell of ``args = (cell, runs, budget)``, cached in
-    its folder as evaluation.json."""
+def evaluate_cell(args: tuple, compiled=None) -> dict[str, Any]:
+    """``lt_sac.evaluation.evaluate_run`` of the cell of ``args = (cell, runs, budget)`` (reusing
+    the ``compiled`` sweep that trained it, if given), cached in its folder as evaluation.json."""
     c, runs, budget = args
     report = cached_evaluation(c, runs, budget)
     if report is not None:
         return report
-    from lt_sac.checkpoint import write_atomic
-    from lt_sac.evaluate import evaluate_run
-    from lt_sac.train import strict_json
-
-    use_compile_cache()
+    enable_cache()
     run_dir = runs / c.name
-    report = evaluate_run(run_dir, budget.trials, path_test=budget.path_test)
-    report = {k: v for k, v in report.items() if k != "_success_run"}
+    report = evaluate_run(run_dir, budget.trials, path_test=budget.path_test, compiled=compiled)
     report["trials"], report["path_tested"] = budget.trials, budget.path_test
-    write_atomic(run_dir / "evaluation.json",
-                 (json.dumps(strict_json(report), indent=2) + "\n").encode())
+    write_json(run_dir / EVALUATION, report)
     return report
 
 
 def convergence_steps(run_dir: Path, e_s: Sequence[float]) -> list[float]:
     """Env steps (per env batch, as ``metrics.jsonl`` counts them) at which each run's convergence
     episode ``e_s`` was reached."""
-    lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+    lines = read_metrics(run_dir)
     out = []
     for i, e in enumerate(e_s):
         cum = np.cumsum([np.atleast_1d(x["episodes"])[i] for x in lines])
@@ -241,12 +262,10 @@ COLUMNS = ("S", "L", "E_s", "E_s_steps", "R", "UEM", "SPL", "collision_static",
 
 def cell_values(c: Cell, report: dict[str, Any], runs: Path) -> dict[str, list[float]]:
     """Per-seed values of every column of ``COLUMNS`` for one evaluated cell."""
-    from lt_sac.evaluate import run_path_length
-
     rs = report["runs"]
     get = lambda f: [float("nan") if f(r) is None else float(f(r)) for r in rs]
     values = {"S": get(lambda r: r["success_test"]["success"]),
-              "L": get(run_path_length),
+              "L": get(path_length),
               "E_s": get(lambda r: r["convergence_episode"]),
               "R": get(lambda r: r["final_return"]),
               "UEM": get(lambda r: r["uem"]),
@@ -255,7 +274,7 @@ def cell_values(c: Cell, report: dict[str, Any], runs: Path) -> dict[str, list[f
               "collision_moving": get(lambda r: r["success_test"]["collision_moving"]),
               "timeout": get(lambda r: r["success_test"]["timeout"]),
               "stagnation": get(lambda r: r["success_test"]["stagnation"])}
-    if (runs / c.name / "metrics.jsonl").is_file():
+    if read_metrics(runs / c.name):
         values["E_s_steps"] = convergence_steps(runs / c.name, values["E_s"])
     else:  # nothing was trained (zero-shot): no convergence to speak of
         values["E_s"] = values["E_s_steps"] = [float("nan")] * len(rs)
@@ -264,8 +283,6 @@ def cell_values(c: Cell, report: dict[str, Any], runs: Path) -> dict[str, list[f
 
 def summary_row(c: Cell, values: dict[str, list[float]]) -> dict[str, Any]:
     """Mean and 95% half-width (Student t over seeds) of every column, plus the cell's name."""
-    from lt_sac.scoring import mean_ci95
-
     row: dict[str, Any] = {"scenario": c.scenario, "algo": c.algo, "cell": c.name,
                            "label": c.label, "seeds": len(values["S"])}
     for k in COLUMNS:
@@ -362,11 +379,6 @@ def write_timing(out: Path, name: str, seconds: float, replace: bool = True) -> 
     exclusive lock, so that entry points run side by side do not drop each other's entries.
     ``replace=False`` keeps an existing entry (a re-run that trained nothing, only re-read its
     finished runs, says nothing about the experiment's cost)."""
-    import fcntl
-    import platform
-
-    from lt_sac.checkpoint import write_atomic
-
     cpuinfo = Path("/proc/cpuinfo")
     models = [x.split(":", 1)[1].strip() for x in cpuinfo.read_text().splitlines()
               if x.startswith("model name")] if cpuinfo.is_file() else []
@@ -384,8 +396,6 @@ def write_timing(out: Path, name: str, seconds: float, replace: bool = True) -> 
 
 def plot_curves(cells: Sequence[Cell], runs: Path, path: Path) -> Path:
     """Training curves (success and return against episodes) of ``cells`` in one figure."""
-    from lt_sac.plots import plot_training_curves
-
     return plot_training_curves([runs / c.name for c in cells], path)
 
 
@@ -400,6 +410,30 @@ def attach_paper(rows: list[dict[str, Any]], table: str) -> None:
                 row[f"paper_{k}"] = ref[k]
 
 
+def grid_parser(description: str) -> argparse.ArgumentParser:
+    """``parser`` plus the flags that run an entry point's grid one cell at a time (a cluster
+    scheduler's job array): ``--list``, ``--cell I``, ``--collect``."""
+    p = parser(description)
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--list", action="store_true",
+                      help="print the grid's cells (index, name, the cell it needs first, the "
+                           "exact train command) and exit")
+    mode.add_argument("--cell", type=int, metavar="I",
+                      help="train (unless finished) and evaluate cell I of --list, nothing else")
+    mode.add_argument("--collect", action="store_true",
+                      help="write the tables from finished cells, training nothing")
+    return p
+
+
+def print_grid(grid: Sequence[Cell], budget: Budget, runs: Path) -> None:
+    """One tab-separated line per cell: index, name, index of the cell it needs first (or -), the
+    train command."""
+    index = {c.name: i for i, c in enumerate(grid)}
+    for i, c in enumerate(grid):
+        after = str(index[c.pretrained.name]) if c.pretrained is not None else "-"
+        print(f"{i}\t{c.name}\t{after}\t{shlex.join(train_command(c, budget, runs))}")
+
+
 def run_table(argv: Optional[Sequence[str]], name: str, title: str,
               make_cells: Callable[[Budget], list[Cell]], columns: Sequence[tuple[str, str, int]],
               paper: Optional[str] = None, figure: Optional[str] = None,
@@ -408,11 +442,33 @@ def run_table(argv: Optional[Sequence[str]], name: str, title: str,
     """The common entry point: train ``make_cells(budget)``, evaluate them, write the table
     ``<out>/<name>.{csv,md}`` (with the paper's values of Table ``paper``), when ``figure`` one
     training-curve figure per arena, ``<out>/<figure>_<scenario>.png``, then ``after(rows, out)``.
-    ``annotate(rows, runs)`` may add columns before the table is written."""
-    args = parser(title).parse_args(argv)
+    ``annotate(rows, runs)`` may add columns before the table is written. ``--list``, ``--cell``
+    and ``--collect`` run the same grid one cell per process (``grid_parser``)."""
+    p = grid_parser(title)
+    args = p.parse_args(argv)
     budget, out, runs = setup(args)
     t0 = time.time()
     cells = make_cells(budget)
+    grid = with_sources(cells)
+    if args.list:
+        print_grid(grid, budget, runs)
+        return []
+    if args.cell is not None:
+        if not 0 <= args.cell < len(grid):
+            p.error(f"--cell {args.cell} is out of range: the grid has cells 0..{len(grid) - 1} "
+                    f"(--list)")
+        c = grid[args.cell]
+        if c.pretrained is not None and not is_finished(runs / c.pretrained.name):
+            p.error(f"--cell {args.cell} ({c.name}) transfers from {c.pretrained.name}: run cell "
+                    f"{grid.index(c.pretrained)} first")
+        train_cells([c], budget, runs)
+        evaluate_cell((c, runs, budget))
+        print(f"{name}: cell {args.cell} ({c.name}) done in {time.time() - t0:.0f} s")
+        return []
+    if args.collect:
+        missing = [f"{i} ({c.name})" for i, c in enumerate(grid) if not is_finished(runs / c.name)]
+        if missing:
+            p.error(f"--collect: cells not finished yet: {', '.join(missing)}")
     trained = train_cells(cells, budget, runs, args.jobs)
     rows = evaluate_rows(cells, budget, runs, args.jobs)
     if paper:

@@ -7,35 +7,32 @@ start to its fixed goal (the path-length test's setting), recorded to MCAP
 """
 from __future__ import annotations
 
-import dataclasses
-import json
 import sys
 import time
 
-from experiments.common import (TARGETS, cell, config_of, parser, setup, train_cells,
-                                write_timing)
+import jax
+
+from experiments.common import TARGETS, cell, parser, setup, train_cells, write_timing
+from lt_sac.evaluation import FIXED_ENDS, load_run
+from lt_sac.plots import plot_trajectory_grid
+from lt_sac.rollout import episode_paths, record_rollout
 
 ALGOS = ("lt-sac", "sac")
 EPISODES = 2
 """Episodes recorded per cell (they differ by the movers' phases and the policy's seed run)."""
 
 
-def record(c, budget, runs, path):
+RECORD_SEED = 777
+
+
+def record(c, runs, path):
     """Record ``EPISODES`` deterministic episodes of run 0 of cell ``c`` with the fixed start and
-    goal; returns (env, rollout arrays)."""
-    import jax
-
-    from lt_sac.checkpoint import load_checkpoint
-    from lt_sac.evaluate import record_policy
-    from lt_sac.train import Run
-
-    config = config_of(c, budget, runs)
-    config = dataclasses.replace(config, env=config.env + (("fixed_goal", True), ("fixed_start", True)))
-    saved = json.loads((runs / c.name / "config.json").read_text())
-    run = Run(config, saved["runs"])
-    state, _ = load_checkpoint(runs / c.name / "checkpoint.npz", run.template)
-    data = record_policy(run.trainer, jax.device_put(state.params), run.hyper, path, EPISODES)
-    return run.trainer.env, data
+    goal; returns (env, rollout records)."""
+    compiled, state = load_run(runs / c.name, env=FIXED_ENDS)
+    env = compiled.trainer.env
+    records = record_rollout(env, compiled.policy(state, 0), jax.random.PRNGKey(RECORD_SEED),
+                             EPISODES, path)
+    return env, records
 
 
 def main(argv=None) -> int:
@@ -45,13 +42,9 @@ def main(argv=None) -> int:
     arenas = [s for s in TARGETS if s in budget.scenarios]
     cells = [cell(s, a) for a in ALGOS for s in arenas]
     trained = train_cells(cells, budget, runs, args.jobs)
-
-    from lt_sac.evaluate import episode_paths
-    from lt_sac.plots import plot_trajectory_grid
-
     panels = []
     for c in cells:
-        env, data = record(c, budget, runs, out / f"figure8_{c.name}.mcap")
+        env, data = record(c, runs, out / f"figure8_{c.name}.mcap")
         panels.append((env, *episode_paths(data), f"{c.algo.upper()} ({c.scenario})"))
     plot_trajectory_grid(panels, out / "figure8.png", columns=len(arenas))
     write_timing(out, "figure8", time.time() - t0, replace=trained > 0)

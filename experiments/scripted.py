@@ -10,9 +10,14 @@ from __future__ import annotations
 import sys
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+import envs
 from experiments.common import parser, setup, write_table, write_timing
+from lt_sac.evaluation import summarize_trials
+from lt_sac.rollout import Policy, run_trials
 
 TURN_GAIN = 2.0
 """Commanded w = TURN_GAIN x heading error (rad/s per rad), clipped to w_max."""
@@ -25,8 +30,6 @@ COLUMNS = (("scenario", "arena", 0), ("trials", "trials", 0), ("S", "S", 2),
 def go_to_goal(w_max: float):
     """``act(params, obs, hyper)`` of the scripted controller: it reads only the heading entry of
     the observation (``obs[..., -4]`` = heading / pi)."""
-    import jax.numpy as jnp
-
     def act(params, obs, hyper):
         heading = obs[..., -4] * jnp.pi
         forward = 2.0 * jnp.maximum(jnp.cos(heading), 0.0) - 1.0  # action 0 maps [-1, 1] to [0, v_max]
@@ -37,16 +40,11 @@ def go_to_goal(w_max: float):
 
 
 def scripted_success(scenario: str, trials: int, seed: int = 0) -> dict:
-    """Success-test statistics (``lt_sac.evaluate.summarize_trials``) of the scripted controller."""
-    import jax
-
-    import envs
-    from lt_sac.evaluate import run_trials, summarize_trials
-
+    """Success-test statistics (``lt_sac.evaluation.summarize_trials``) of the scripted controller."""
     env = envs.make(scenario)
     cfg = env.config
-    result = jax.jit(lambda key: run_trials(env, go_to_goal(cfg.w_max), None, None, key, trials,
-                                            cfg.max_steps))(jax.random.PRNGKey(seed))
+    policy = Policy(go_to_goal(cfg.w_max), None)
+    result = jax.jit(lambda key: run_trials(env, policy, key, trials=trials))(jax.random.PRNGKey(seed))
     return summarize_trials(jax.tree_util.tree_map(np.asarray, result), cfg.dt)
 
 

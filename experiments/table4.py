@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from experiments.common import TARGETS, Budget, Cell, cell, run_table
+from lt_sac.plots import plot_uem_bars
 
 ALGOS = ("lt-sac", "l-sac", "ft-sac", "f-sac", "sac")
 OURS = ("zero-shot", "residual")
@@ -30,8 +31,6 @@ def cells(budget: Budget) -> list[Cell]:
 
 def uem_bars(rows: list, out: Path) -> None:
     """Figure 9: UEM of the paper's five algorithms per arena."""
-    from lt_sac.plots import plot_uem_bars
-
     plot_uem_bars([r for r in rows if r["algo"] in ALGOS], out / "figure9.png")
 
 

@@ -8,15 +8,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 from typing import Any, Optional
 
 import jax.numpy as jnp
 
-from lt_sac.fusion import TRANSFER_ALGOS, pretrained_observation
+from lt_sac.fusion import TRANSFER_ALGOS
 from lt_sac.sac import Hyper
 
 ALGOS = ("sac", "l-sac") + TRANSFER_ALGOS
+LAYER_NORMS = ("none", "critic", "actor", "both")
 SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max")
 
 
@@ -31,6 +31,11 @@ class TrainConfig:
     (lt_sac.fusion). Transfer algorithms need ``pretrained``."""
     pretrained: Optional[str] = None
     """Run folder of the source run (an ordinary ``python -m lt_sac.train`` run)."""
+    source_env: tuple = ()
+    """The source run's observation options as ((name, value), ...), copied from its config when
+    the transfer config is made (``lt_sac.runfolder.with_source``), so that this config describes
+    its env without reading the source folder. ft-sac, f-sac, zero-shot and residual observe what
+    their source observed."""
     pretrained_run: int = 0
     """Which run of the source sweep to transfer from."""
     frozen_layers: int = 1
@@ -67,6 +72,22 @@ class TrainConfig:
     w_max: float = 1.0
     max_grad_norm: Optional[float] = None
     """Global-norm gradient clipping; None: off."""
+    layer_norm: str = "none"
+    """[O] Parameter-free layer normalisation after every hidden layer (before the ReLU) of the
+    'critic's, the 'actor', 'both' or 'none' (BRO, SimBa; ``lt_sac.nn``). Transfer runs: new
+    critics may have it; their actors are built by ``lt_sac.fusion`` and ft-sac / f-sac inherit
+    the source's networks as they are."""
+    obs_norm: bool = False
+    """[O] Standardise observations with running statistics (``lt_sac.normalize``), carried in
+    ``TrainState.obs_stats``, updated with every observation acted on (prefill included), frozen
+    at evaluation. sac / l-sac only: a transfer run's source networks normalise with the source's
+    own statistics (``lt_sac.runfolder.load_pretrained``)."""
+    n_step: int = 1
+    """[O] Rewards summed per critic target, episode ends respected (``lt_sac.nstep``; FastTD3
+    uses 3); 1: one-step TD. Needs ``buffer_size`` a multiple of ``num_envs``."""
+    actor_every: int = 1
+    """[O] Critic updates per actor and temperature update (TD3 delays the policy by 2); must
+    divide ``chunk_iterations * updates_per_iteration``."""
     seeds: int = 1
     """Independent runs vmapped in one compile (seed, seed + 1, ...)."""
     seed: int = 0
@@ -81,14 +102,9 @@ class TrainConfig:
     def __post_init__(self):
         if self.algo not in ALGOS:
             raise ValueError(f"algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
-        if self.algo in TRANSFER_ALGOS:
-            if self.pretrained is None:
-                raise ValueError(f"algo {self.algo!r} transfers a pretrained run: give pretrained "
-                                 f"= RUN_DIR (--pretrained)")
-            for name in ("config.json", "checkpoint.npz"):
-                if not (Path(self.pretrained) / name).is_file():
-                    raise ValueError(f"pretrained = {self.pretrained!r} is not a finished run "
-                                     f"folder: it has no {name}")
+        if self.algo in TRANSFER_ALGOS and self.pretrained is None:
+            raise ValueError(f"algo {self.algo!r} transfers a pretrained run: give pretrained "
+                             f"= RUN_DIR (--pretrained)")
         if self.preset not in PRESETS:
             raise ValueError(f"preset {self.preset!r} is unknown; allowed: {', '.join(PRESETS)}")
         for name in ("num_envs", "total_steps", "chunk_iterations", "updates_per_iteration",
@@ -123,6 +139,50 @@ class TrainConfig:
                              f"satisfy 0 <= w_min <= w_max <= 1")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm = {self.max_grad_norm} must be > 0 or None")
+        self._check_recipe()
+
+    def _check_recipe(self) -> None:
+        """Validate the learner options (layer_norm, obs_norm, n_step, actor_every)."""
+        if self.layer_norm not in LAYER_NORMS:
+            raise ValueError(f"layer_norm = {self.layer_norm!r} is unknown; allowed: "
+                             f"{', '.join(LAYER_NORMS)}")
+        for name in ("n_step", "actor_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} = {value!r} must be an integer >= 1")
+        if self.n_step > 1:
+            if self.buffer_size % self.num_envs:
+                raise ValueError(f"n_step = {self.n_step} reads each env's transitions every "
+                                 f"num_envs rows: buffer_size = {self.buffer_size} must be a "
+                                 f"multiple of num_envs = {self.num_envs}")
+            if self.learning_starts < self.n_step * self.num_envs:
+                raise ValueError(f"n_step = {self.n_step} needs learning_starts >= n_step * "
+                                 f"num_envs = {self.n_step * self.num_envs} (a full window before "
+                                 f"the first update); got {self.learning_starts}")
+        if (self.chunk_iterations * self.updates_per_iteration) % self.actor_every:
+            raise ValueError(f"actor_every = {self.actor_every} must divide chunk_iterations * "
+                             f"updates_per_iteration = "
+                             f"{self.chunk_iterations * self.updates_per_iteration}")
+        if self.algo in TRANSFER_ALGOS:
+            if self.obs_norm:
+                raise ValueError(f"obs_norm applies to sac and l-sac; algo {self.algo!r} acts "
+                                 f"through its source's networks, which keep the source's own "
+                                 f"statistics")
+            own_critics = self.algo not in ("ft-sac", "f-sac")
+            allowed = ("none", "critic") if own_critics else ("none",)
+            if self.layer_norm not in allowed:
+                raise ValueError(f"layer_norm = {self.layer_norm!r} is not available to algo "
+                                 f"{self.algo!r} (allowed: {', '.join(allowed)}): its actor is "
+                                 f"built by lt_sac.fusion" + ("" if own_critics else
+                                 " and its networks are the source's, as they are"))
+
+    @property
+    def actor_layer_norm(self) -> bool:
+        return self.layer_norm in ("actor", "both")
+
+    @property
+    def critic_layer_norm(self) -> bool:
+        return self.layer_norm in ("critic", "both")
 
     @property
     def prefill_iterations(self) -> int:
@@ -149,7 +209,7 @@ class TrainConfig:
         """Options for ``envs.make``: the algorithm's, then the preset's, then ``env``."""
         options = dict(ALGO_ENV[self.algo])
         if self.algo in INHERIT_OBSERVATION:
-            options.update(pretrained_observation(self.pretrained))
+            options.update(dict(self.source_env))
         options.update(PRESET_ENV[self.preset])
         options.update(dict(self.env))
         return options
@@ -157,13 +217,15 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["env"] = [list(kv) for kv in self.env]
+        d["source_env"] = [list(kv) for kv in self.source_env]
         d["hidden"] = list(self.hidden)
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
         d = dict(d)
-        d["env"] = tuple((k, _hashable(v)) for k, v in d.get("env", ()))
+        for name in ("env", "source_env"):
+            d[name] = tuple((k, _hashable(v)) for k, v in d.get(name, ()))
         d["hidden"] = tuple(d.get("hidden", (64, 64)))
         return cls(**d)
 

@@ -16,17 +16,14 @@
 """
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from lt_sac.nn import mlp_apply, mlp_init
 from lt_sac.policy import deterministic_action, sample_action
-from lt_sac.sac import Agent
+from lt_sac.sac import Agent, gaussian_agent
 
 FUSION_ALGOS = ("t-sac", "lt-sac", "zero-shot")
 TRANSFER_ALGOS = FUSION_ALGOS + ("ft-sac", "f-sac", "residual")
@@ -36,7 +33,7 @@ OBSERVATION_FIELDS = ("observation", "regions", "region_edges", "history", "obs_
 
 
 class Pretrained(NamedTuple):
-    """One run of a finished training folder."""
+    """One run of a finished training folder (``lt_sac.runfolder.load_pretrained``)."""
 
     run_dir: str
     env_options: dict  # the source run's env options
@@ -45,53 +42,9 @@ class Pretrained(NamedTuple):
     critic: Any  # twin critics, leaves stacked on a leading axis of 2
 
 
-def _read_run_config(run_dir: Path) -> dict:
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise ValueError(f"pretrained run {run_dir}: no config.json there; not a run folder")
-    return json.loads(path.read_text())
-
-
-def load_pretrained(run_dir: str | Path, run_index: int = 0) -> Pretrained:
-    """The actor and critics of run ``run_index`` of the sweep saved in ``run_dir``."""
-    from lt_sac.config import TrainConfig
-
-    run_dir = Path(run_dir)
-    saved = _read_run_config(run_dir)
-    config = TrainConfig.from_dict(saved["config"])
-    n_runs = len(saved["runs"])
-    if not 0 <= run_index < n_runs:
-        raise ValueError(f"pretrained run index {run_index} is out of range; {run_dir} holds "
-                         f"{n_runs} run(s)")
-    path = run_dir / "checkpoint.npz"
-    if not path.is_file():
-        raise ValueError(f"pretrained run {run_dir}: no checkpoint.npz there")
-    try:
-        with np.load(path) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError) as e:
-        raise ValueError(f"pretrained checkpoint {path} is corrupt or unreadable: {e}") from None
-
-    def layers(prefix: str):
-        out, i = [], 0
-        while f"{prefix}[{i}]['w']" in arrays:
-            out.append({k: jnp.asarray(arrays[f"{prefix}[{i}]['{k}']"][run_index]) for k in ("w", "b")})
-            i += 1
-        if not out:
-            raise ValueError(f"pretrained checkpoint {path} has no {prefix}: not an lt-sac run")
-        return out
-
-    return Pretrained(str(run_dir), config.env_options(), tuple(config.hidden),
-                      layers(".params.actor"), layers(".params.critic"))
-
-
-def pretrained_observation(run_dir: str | Path) -> dict:
-    """The observation-shaping env options of the run in ``run_dir`` (read from its config)."""
-    from lt_sac.config import TrainConfig
-
-    config = TrainConfig.from_dict(_read_run_config(Path(run_dir))["config"])
-    options = config.env_options()
-    return {k: options[k] for k in OBSERVATION_FIELDS if k in options}
+def observation_options(env_options: dict) -> dict:
+    """The observation-shaping options (``OBSERVATION_FIELDS``) of a run's env options."""
+    return {k: env_options[k] for k in OBSERVATION_FIELDS if k in env_options}
 
 
 STACKING_ALGOS = FUSION_ALGOS + ("residual",)
@@ -202,8 +155,6 @@ def transfer_agent(algo: str, pre: Pretrained, obs_size: int, action_size: int, 
                    frozen_layers: int, env_options: dict | None = None) -> Agent:
     """The ``Agent`` of transfer algorithm ``algo`` (``TRANSFER_ALGOS``) from ``pre`` in a target
     with ``env_options`` (default: the source's)."""
-    from lt_sac.sac import gaussian_agent
-
     view = source_view(pre.env_options, pre.env_options if env_options is None else env_options,
                        obs_size)
     if algo in ("t-sac", "lt-sac"):

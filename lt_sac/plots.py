@@ -10,25 +10,30 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from envs import SCENARIOS, make
+from envs.scenarios import load_specs
+from envs.scene import mover_positions
+from lt_sac.runfolder import read_config, read_metrics, training_curve
+from lt_sac.scoring import smoothed_success
 
 
 def _pyplot():
+    # Lazy: matplotlib is the optional extra `plot`; importing this module must not need it.
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy, as above; after choosing the headless backend
 
     return plt
 
 
 def draw_scene(ax, env, scene_id: int = 0, title: Optional[str] = None) -> None:
     """Draw scene ``scene_id`` of ``env`` (an ``envs.NavEnv``) on the matplotlib axes ``ax``."""
-    import jax
-    import jax.numpy as jnp
-    from matplotlib.patches import Circle, Polygon, Rectangle
-
-    from envs.scene import mover_positions
+    from matplotlib.patches import Circle, Polygon, Rectangle  # lazy: the `plot` extra
 
     scene = jax.tree_util.tree_map(lambda x: np.asarray(x[scene_id]), env.scenes)
     half = float(scene.half)
@@ -57,13 +62,11 @@ def draw_scene(ax, env, scene_id: int = 0, title: Optional[str] = None) -> None:
 
 def plot_arenas(path: str | Path) -> Path:
     """The six arenas in one PNG at ``path``."""
-    import envs
-
     plt = _pyplot()
-    specs = envs.scenarios.load_specs()
-    fig, axes = plt.subplots(1, len(envs.SCENARIOS), figsize=(3 * len(envs.SCENARIOS), 3.6))
-    for ax, name in zip(axes, envs.SCENARIOS):
-        draw_scene(ax, envs.make(name, episode_pairs=8), 0,
+    specs = load_specs()
+    fig, axes = plt.subplots(1, len(SCENARIOS), figsize=(3 * len(SCENARIOS), 3.6))
+    for ax, name in zip(axes, SCENARIOS):
+        draw_scene(ax, make(name, episode_pairs=8), 0,
                    f"({name})\n{specs[name]['description'].split('(')[0].strip()}")
     fig.tight_layout()
     return _save(fig, path)
@@ -72,18 +75,12 @@ def plot_arenas(path: str | Path) -> Path:
 def plot_training_curves(run_dirs, path: str | Path, window: int = 100) -> Path:
     """Training success rate and mean return against finished episodes, one line per folder:
     the mean over its runs (seeds) with a band from the lowest to the highest run (Figures 5-7)."""
-    import json
-
-    from lt_sac.evaluate import training_curve
-    from lt_sac.scoring import smoothed_success
-
     plt = _pyplot()
     fig, (ax_s, ax_r) = plt.subplots(1, 2, figsize=(10, 3.6))
     for run_dir in run_dirs:
-        run_dir = Path(run_dir)
-        if not (run_dir / "metrics.jsonl").is_file():  # nothing trained (zero-shot)
+        lines = read_metrics(run_dir)
+        if not lines:  # nothing trained (zero-shot)
             continue
-        lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
         n_runs = len(np.atleast_1d(lines[0]["episodes"])) if lines else 0
         curves = [training_curve(lines, i) for i in range(n_runs)]
         if not curves:
@@ -91,8 +88,8 @@ def plot_training_curves(run_dirs, path: str | Path, window: int = 100) -> Path:
         x = np.cumsum(curves[0][0])
         succ = np.array([smoothed_success(e, s, window) for e, s, _ in curves])
         ret = np.array([r / np.maximum(e, 1) for e, _, r in curves])
-        config = json.loads((run_dir / "config.json").read_text())["config"]
-        label = f"{config['algo']} ({config['scenario']})"
+        config = read_config(run_dir).config
+        label = f"{config.algo} ({config.scenario})"
         for ax, y in ((ax_s, succ), (ax_r, ret)):
             line, = ax.plot(x, y.mean(0), label=label)
             ax.fill_between(x, y.min(0), y.max(0), alpha=0.2, color=line.get_color())
@@ -107,7 +104,7 @@ def plot_training_curves(run_dirs, path: str | Path, window: int = 100) -> Path:
 
 
 def plot_uem_bars(rows, path: str | Path) -> Path:
-    """UEM per scenario and algorithm (Figure 9) from ``lt_sac.evaluate.table_rows``, with error
+    """UEM per scenario and algorithm (Figure 9) from ``lt_sac.evaluation.table_rows``, with error
     bars where rows carry ``UEM_ci95`` (a half-width)."""
     plt = _pyplot()
     scenarios = sorted({r["scenario"] for r in rows})

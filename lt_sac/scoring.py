@@ -15,6 +15,7 @@ import math
 from typing import Optional, Sequence
 
 import numpy as np
+from jax.scipy.special import betainc
 
 
 def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -33,8 +34,6 @@ def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[flo
 def student_t_quantile(p: float, df: int) -> float:
     """The ``p`` quantile (0.5 < p < 1) of Student's t with ``df`` degrees of freedom, by bisection
     on its CDF, 1 - I_{df / (df + t^2)}(df / 2, 1 / 2) / 2 (the regularised incomplete beta)."""
-    from jax.scipy.special import betainc
-
     if not 0.5 < p < 1 or df < 1:
         raise ValueError(f"p = {p} must be in (0.5, 1) and df = {df} >= 1")
     cdf = lambda t: 1.0 - 0.5 * float(betainc(df / 2.0, 0.5, df / (df + t * t)))

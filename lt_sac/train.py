@@ -13,24 +13,26 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import itertools
 import json
-import math
 import os
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Optional, Sequence
 
-import numpy as np
+import jax
 
+import envs
+from lt_sac.checkpoint import read_meta
 from lt_sac.config import ALGOS, PRESETS, SWEEPABLE, TrainConfig, make_config
-from lt_sac.fusion import TRANSFER_ALGOS, observation_mismatch, pretrained_observation
+from lt_sac.fusion import TRANSFER_ALGOS, observation_mismatch, observation_options
+from lt_sac.runfolder import CHECKPOINT, CONFIG, read_config, with_source
+from lt_sac.sweep import CACHE_ENV, enable_cache
+from lt_sac.training_loop import train_run
 
-CACHE_ENV = "LT_SAC_CACHE_DIR"
-CHECKPOINT, CONFIG, METRICS, SUMMARY = "checkpoint.npz", "config.json", "metrics.jsonl", "summary.json"
-EPISODES, TRAINING_MCAP = "episodes.mcap", "metrics.mcap"
+DISTRIBUTED_ENV = {"coordinator": "JAX_COORDINATOR_ADDRESS", "num_processes": "JAX_NUM_PROCESSES",
+                   "process_id": "JAX_PROCESS_ID"}
+"""Environment variables read when the matching flag is absent (jax itself reads only the first)."""
 
 
 class UsageError(ValueError):
@@ -77,7 +79,15 @@ def build_parser() -> argparse.ArgumentParser:
                                        "~/.cache/lt_sac/jax)")
     p.add_argument("--no-cache", action="store_true", help="disable the compilation cache")
     p.add_argument("--distributed", action="store_true",
-                   help="call jax.distributed.initialize() first (multi-host sweeps)")
+                   help="join a multi-process JAX cluster first (jax.distributed.initialize): with "
+                        "--coordinator/--num-processes/--process-id (or their JAX_* variables), "
+                        "else jax's own cluster detection (Slurm, Open MPI)")
+    p.add_argument("--coordinator", metavar="HOST:PORT",
+                   help=f"address of process 0 (default ${DISTRIBUTED_ENV['coordinator']})")
+    p.add_argument("--num-processes", type=int, metavar="N",
+                   help=f"processes in the cluster (default ${DISTRIBUTED_ENV['num_processes']})")
+    p.add_argument("--process-id", type=int, metavar="I",
+                   help=f"this process, 0..N-1 (default ${DISTRIBUTED_ENV['process_id']})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -95,7 +105,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, l
     env = _pairs(args.env, "--env")
     env = {k: tuple(v) if isinstance(v, list) else v for k, v in env.items()}
     overrides["env"] = tuple(sorted(env.items()))
-    config = make_config(args.preset, **overrides)
+    config = with_source(make_config(args.preset, **overrides))
     sweep = {}
     for item in args.sweep:
         name, _, values = item.partition("=")
@@ -112,8 +122,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, l
 
 
 def validate_env(config: TrainConfig) -> None:
-    import envs
-
+    """Raise UsageError / ValueError when the config's env options are unknown or invalid, or its
+    pretrained run does not fit the algorithm."""
     fields = {f.name for f in dataclasses.fields(envs.EnvConfig)} - {"scenario"}
     options = config.env_options()
     unknown = sorted(set(options) - fields)
@@ -121,301 +131,58 @@ def validate_env(config: TrainConfig) -> None:
         raise UsageError(f"unknown env option(s) {unknown}; allowed: {sorted(fields)}")
     envs.EnvConfig(scenario=config.scenario, **options)
     if config.algo in TRANSFER_ALGOS:
-        diff = observation_mismatch(pretrained_observation(config.pretrained), options, config.algo)
+        source = observation_options(read_config(config.pretrained).config.env_options())
+        diff = observation_mismatch(source, options, config.algo)
         if diff:
             raise UsageError(f"--pretrained {config.pretrained} does not fit --algo {config.algo}: "
                              f"observation options differ (pretrained, target): {diff}")
 
 
-def sweep_runs(config: TrainConfig, sweep: dict[str, list[float]]) -> list[dict[str, Any]]:
-    """One dict per run: its seed and its swept values."""
-    names = sorted(sweep)
-    runs = []
-    for combo in itertools.product(*(sweep[n] for n in names)):
-        for i in range(config.seeds):
-            runs.append({"seed": config.seed + i, **dict(zip(names, combo))})
-    return runs
-
-
-def enable_cache(args: argparse.Namespace) -> None:
-    import jax
-
-    if args.no_cache:
-        return
-    path = args.cache_dir or os.environ.get(CACHE_ENV) or str(Path.home() / ".cache" / "lt_sac" / "jax")
-    Path(path).mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-
-
-class Run:
-    """The compiled, vmapped, sharded functions of one sweep and its host-side bookkeeping."""
-
-    _last: dict = {}
-    """The last run trained in this process, by (config, runs): see ``evaluator``."""
-
-    def __init__(self, config: TrainConfig, runs: list[dict[str, Any]]):
-        import jax
-        import jax.numpy as jnp
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        from lt_sac.evaluate import run_trials
-        from lt_sac.sac import Hyper
-        from lt_sac.trainer import make_trainer
-
-        self.config, self.runs = config, runs
-        self.trainer = trainer = make_trainer(config)
-        base = config.hyper()
-        self.hyper = Hyper(*(jnp.array([r.get(f, float(getattr(base, f))) for r in runs], jnp.float32)
-                             for f in SWEEPABLE))
-        self.keys = jnp.stack([jax.random.PRNGKey(r["seed"]) for r in runs])
-        devices = jax.devices()
-        n_dev = math.gcd(len(runs), len(devices))
-        sharding = NamedSharding(Mesh(np.array(devices[:n_dev]), ("sweep",)), PartitionSpec("sweep"))
-        self.hyper, self.keys = jax.device_put((self.hyper, self.keys), sharding)
-        self.sharding = sharding
-        self.n_devices = n_dev
-        jit = lambda f, **kw: jax.jit(f, in_shardings=sharding, out_shardings=sharding, **kw)
-        self.init = jit(jax.vmap(trainer.init))
-        self.chunk = jit(jax.vmap(trainer.chunk), donate_argnums=0)
-        env_config = getattr(trainer.env, "config", None)
-        max_steps = env_config.max_steps if env_config is not None else 1000
-        self.dt = env_config.dt if env_config is not None else 1.0
-
-        def evaluate(params, hyper, key):
-            return run_trials(trainer.env, trainer.agent.act, params.actor, hyper, key,
-                              config.eval_trials, max_steps)
-
-        self._evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
-        self.template = jax.eval_shape(self.init, self.keys, self.hyper)
-
-    def compile(self, training: bool = True, alongside: Optional[Callable[[], Any]] = None) -> Any:
-        """Compile the evaluation (and the training chunk) ahead of time, so that chunk timings
-        exclude compiles, from the state's shapes. The compiles run in threads, concurrently with
-        each other and with ``alongside()`` (e.g. the init that fills the replay buffer), since XLA
-        compiles release the GIL; returns what ``alongside`` returned."""
-        import jax
-
-        shaped = jax.tree_util.tree_map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), self.template)
-        jobs = {"_evaluate": lambda: self._evaluate.lower(shaped.params, self.hyper,
-                                                          jax.random.PRNGKey(0)).compile()}
-        if training:
-            jobs["chunk"] = lambda: self.chunk.lower(shaped, self.hyper).compile()
-        with ThreadPoolExecutor(len(jobs)) as pool:
-            futures = {name: pool.submit(job) for name, job in jobs.items()}
-            result = alongside() if alongside is not None else None
-            for name, future in futures.items():
-                setattr(self, name, future.result())
-        return result
-
-    @staticmethod
-    def _key(config: TrainConfig, runs: list[dict[str, Any]]) -> str:
-        return json.dumps([config.to_dict(), runs], sort_keys=True, default=str)
-
-    def keep(self) -> None:
-        """Remember this (compiled) run as the last one trained in this process."""
-        Run._last = {self._key(self.config, self.runs): self}
-
-    @classmethod
-    def evaluator(cls, config: TrainConfig, runs: list[dict[str, Any]]) -> "Run":
-        """A ``Run`` of ``config`` with its evaluation compiled: the one just trained in this
-        process when it has the same config and runs (so evaluating a run right after training it
-        compiles nothing more), else a new one."""
-        run = cls._last.get(cls._key(config, runs))
-        if run is None:
-            run = cls(config, runs)
-            run.compile(training=False)
-        return run
-
-    def evaluate(self, state, key_int: int) -> dict[str, np.ndarray]:
-        """Deterministic-policy trials (``config.eval_trials`` per run) with eval key ``key_int``."""
-        import jax
-
-        out = self._evaluate(state.params, self.hyper, jax.random.PRNGKey(key_int))
-        return to_host(out)
-
-
-def to_host(tree: Any) -> Any:
-    """NumPy copies of a (possibly multi-host sharded) pytree, gathered on every process."""
-    import jax
-
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return multihost_utils.process_allgather(tree)
-    return jax.tree_util.tree_map(np.asarray, tree)
-
-
-def eval_summary(result: dict[str, np.ndarray], dt: float) -> dict[str, list]:
-    """Per-run success-test statistics, each a list over runs, keys prefixed ``eval_``."""
-    from lt_sac.evaluate import summarize_trials
-
-    per_run = [summarize_trials({k: v[i] for k, v in result.items()}, dt)
-               for i in range(len(result["outcome"]))]
-    out = {}
-    for k in per_run[0]:
-        if k.endswith("_ci95"):  # flat lists, one number per run, for metrics files and plots
-            out[f"eval_{k}_low"] = [r[k][0] for r in per_run]
-            out[f"eval_{k}_high"] = [r[k][1] for r in per_run]
-        elif k != "trials":
-            out[f"eval_{k}"] = [r[k] for r in per_run]
-    return out
-
-
-def _read_metrics(path: Path, before_chunk: int) -> list[dict]:
-    if not path.is_file():
-        return []
-    lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
-    return [x for x in lines if x["chunk"] < before_chunk]
-
-
-def strict_json(obj: Any) -> Any:
-    """``obj`` with NaN and infinities as None, so that files are strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: strict_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [strict_json(v) for v in obj]
-    return obj
-
-
-def _write_metrics(path: Path, lines: list[dict]) -> None:
-    from lt_sac.checkpoint import write_atomic
-
-    write_atomic(path, "".join(json.dumps(strict_json(x)) + "\n" for x in lines).encode())
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    from lt_sac.checkpoint import write_atomic
-
-    write_atomic(path, (json.dumps(strict_json(obj), indent=2) + "\n").encode())
-
-
-def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
-              resume: bool = False, progress: bool = True, stop_after: Optional[int] = None) -> dict:
-    """Train (or continue) the sweep in ``run_dir`` and return the summary (status 'finished',
-    'nan', or 'stopped' when ``stop_after`` chunks ran in this call, as if the process was killed
-    right after that checkpoint)."""
-    import jax
-    from tqdm import tqdm
-
-    from lt_sac.checkpoint import load_checkpoint, save_checkpoint
-    from lt_sac.trainer import LOSS_KEYS
-
-    runs = sweep_runs(config, sweep)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        _write_json(run_dir / CONFIG, {"config": config.to_dict(), "sweep": sweep, "runs": runs})
-    bar = tqdm(total=config.num_chunks * config.steps_per_chunk, unit="step", unit_scale=True,
-               disable=not progress, desc="compiling", dynamic_ncols=True)
-    run = Run(config, runs)
-    training = config.algo != "zero-shot"  # zero-shot: nothing to train, no chunk to compile
-    start_chunk, env_steps = 0, config.prefill_iterations * config.num_envs
-    if resume:
-        state, meta = load_checkpoint(run_dir / CHECKPOINT, run.template)
-        # Place the loaded (host) state as the compiled chunk expects it (as run.init places a
-        # fresh one and the chunk returns it).
-        state = jax.device_put(state, run.sharding)
-        start_chunk, env_steps = meta["chunk"], meta["env_steps"]
-        run.compile(training)
-    else:
-        state = run.compile(training, alongside=lambda: jax.block_until_ready(run.init(run.keys,
-                                                                                    run.hyper)))
-    run.keep()
-    lines = _read_metrics(run_dir / METRICS, start_chunk)
-    episodes_done = np.sum([x["episodes"] for x in lines], axis=0) if lines else np.zeros(len(runs))
-    bar.update(start_chunk * config.steps_per_chunk)
-    t_start = time.time()
-    status, message = "finished", ""
-    first_chunk = start_chunk
-    if not training:  # the checkpoint holds the transferred policy
-        first_chunk = config.num_chunks
-        save_checkpoint(run_dir / CHECKPOINT, to_host(state),
-                        {"chunk": first_chunk, "env_steps": env_steps})
-    for c in range(first_chunk, config.num_chunks):
-        t0 = time.time()
-        state, m = run.chunk(state, run.hyper)
-        m = to_host(m)
-        dt = time.time() - t0
-        bad = [k for k in LOSS_KEYS if k in m and not np.isfinite(m[k]).all()]
-        if bad:
-            status = "nan"
-            message = (f"non-finite {', '.join(bad)} in chunk {c} (env steps {env_steps}-"
-                       f"{env_steps + config.steps_per_chunk}, runs "
-                       f"{np.nonzero(~np.isfinite(m[bad[0]]))[0].tolist()}); stopped, the last good "
-                       f"checkpoint is {run_dir / CHECKPOINT} (chunk {c})")
-            break
-        env_steps += config.steps_per_chunk
-        episodes_done = episodes_done + m["episodes"]
-        line = {"chunk": c, "env_steps": env_steps,
-                "updates": (c + 1) * config.chunk_iterations * config.updates_per_iteration,
-                "wall_time": round(time.time() - t_start, 3),
-                "env_steps_per_s": round(config.steps_per_chunk * len(runs) / dt, 1),
-                "updates_per_s": round(config.chunk_iterations * config.updates_per_iteration
-                                       * len(runs) / dt, 1)}
-        line.update({k: np.round(v, 6).tolist() for k, v in m.items()})
-        eps = np.maximum(m["episodes"], 1)
-        line["mean_return"] = (m["return_sum"] / eps).round(4).tolist()
-        if config.eval_every and (c + 1) % config.eval_every == 0 and c + 1 < config.num_chunks:
-            line.update(eval_summary(run.evaluate(state, 10_000 + c), run.dt))
-        lines.append(line)
-        _write_metrics(run_dir / METRICS, lines)
-        finished = config.episodes is not None and episodes_done.min() >= config.episodes
-        if (c + 1) % config.checkpoint_every == 0 or c + 1 == config.num_chunks or finished:
-            save_checkpoint(run_dir / CHECKPOINT, to_host(state), {"chunk": c + 1, "env_steps": env_steps})
-        recent = lines[-3:]
-        succ = sum(np.sum(x.get("success", 0)) for x in recent) / max(
-            sum(np.sum(x["episodes"]) for x in recent), 1)
-        post = {"ep": int(episodes_done.sum()), "succ": f"{succ:.2f}",
-                "ret": f"{float(np.mean(line['mean_return'])):.1f}",
-                "sps": f"{line['env_steps_per_s']:.0f}", "ups": f"{line['updates_per_s']:.0f}"}
-        if "eval_success" in line:
-            post["eval"] = f"{np.mean(line['eval_success']):.2f}"
-        bar.set_description("training")
-        bar.set_postfix(post, refresh=False)
-        bar.update(config.steps_per_chunk)
-        if finished:
-            break
-        if stop_after is not None and c + 1 - start_chunk >= stop_after and c + 1 < config.num_chunks:
-            status = "stopped"
-            break
-    bar.close()
-    summary = {"status": status, "message": message, "runs": runs, "env_steps": env_steps,
-               "episodes": episodes_done.tolist(), "wall_time": round(time.time() - t_start, 3)}
-    if status == "stopped":
-        return summary
-    if status == "finished":
-        summary.update(eval_summary(run.evaluate(state, 99_999), run.dt))
-        summary["eval_trials"] = config.eval_trials
-        if config.record_episodes:
-            from lt_sac.evaluate import record_policy
-            from lt_sac.recording import write_training
-
-            record_policy(run.trainer, state.params, run.hyper, run_dir / EPISODES,
-                          config.record_episodes)
-            write_training(lines, run_dir / TRAINING_MCAP)
-    _write_json(run_dir / SUMMARY, summary)
-    return summary
+def distributed_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Keyword arguments of ``jax.distributed.initialize`` from the flags (or their environment
+    variables): all three, or none (jax then detects the cluster); UsageError otherwise."""
+    given = {}
+    for name, variable in DISTRIBUTED_ENV.items():
+        value = getattr(args, name)
+        if value is None and os.environ.get(variable):
+            value = os.environ[variable]
+        if value is not None:
+            given[name] = value
+    if not given:
+        return {}
+    missing = [f"--{n.replace('_', '-')}" for n in DISTRIBUTED_ENV if n not in given]
+    if missing:
+        raise UsageError(f"--distributed with {', '.join(f'--{n}'.replace('_', '-') for n in given)} "
+                         f"needs {', '.join(missing)} too (or their variables "
+                         f"{', '.join(DISTRIBUTED_ENV.values())}); give all three or none")
+    try:
+        n, i = int(given["num_processes"]), int(given["process_id"])
+    except ValueError:
+        raise UsageError(f"--num-processes {given['num_processes']!r} and --process-id "
+                         f"{given['process_id']!r} must be integers") from None
+    if n < 1 or not 0 <= i < n:
+        raise UsageError(f"--num-processes {n} must be >= 1 and --process-id {i} in [0, {n - 1}]")
+    if ":" not in str(given["coordinator"]):
+        raise UsageError(f"--coordinator {given['coordinator']!r} must look like HOST:PORT")
+    return {"coordinator_address": str(given["coordinator"]), "num_processes": n, "process_id": i}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        cluster = distributed_options(args) if args.distributed else None
+        if not args.distributed and any(getattr(args, n) is not None for n in DISTRIBUTED_ENV):
+            raise UsageError("--coordinator, --num-processes and --process-id need --distributed")
         if args.resume:
             run_dir = Path(args.resume)
             if not (run_dir / CONFIG).is_file():
                 raise UsageError(f"--resume {run_dir}: no {CONFIG} there; not a run folder")
             if not (run_dir / CHECKPOINT).is_file():
                 raise UsageError(f"--resume {run_dir}: no {CHECKPOINT} there; nothing to resume")
-            from lt_sac.checkpoint import read_meta
-
             read_meta(run_dir / CHECKPOINT)
-            saved = json.loads((run_dir / CONFIG).read_text())
-            config, sweep = TrainConfig.from_dict(saved["config"]), saved["sweep"]
+            saved = read_config(run_dir)
+            config, sweep = saved.config, saved.sweep
             validate_env(config)
         else:
             config, sweep = config_from_args(args)
@@ -425,18 +192,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 raise UsageError(f"--out {run_dir} already holds a run; use --resume {run_dir}")
     except (UsageError, ValueError, TypeError) as e:
         parser.error(str(e))
-    if args.distributed:
-        import jax
-
-        jax.distributed.initialize()
-    enable_cache(args)
-    summary = train_run(config, sweep, run_dir, resume=bool(args.resume), progress=not args.quiet)
+    if cluster is not None:
+        jax.distributed.initialize(**cluster)
+    if not args.no_cache:
+        enable_cache(args.cache_dir)
+    summary = train_run(config, sweep, run_dir, resume=bool(args.resume),
+                        progress=not args.quiet).summary
     if summary["status"] != "finished":
         print(f"lt_sac.train: {summary['message']}", file=sys.stderr)
         return 3
-    ok = summary.get("eval_success", [])
-    print(f"run folder: {run_dir}\neval success per run ({config.eval_trials} trials): "
-          f"{', '.join(f'{x:.2f}' for x in ok)}")
+    if jax.process_index() == 0:
+        ok = summary.get("eval_success", [])
+        print(f"run folder: {run_dir}\neval success per run ({config.eval_trials} trials): "
+              f"{', '.join(f'{x:.2f}' for x in ok)}")
     return 0
 
 

@@ -3,7 +3,7 @@ are shared, so every JAX compile happens at most once. ``jax.jit`` compiles lazi
 so a fixture costs only the env's construction until a test actually uses a function.
 
 Also NumPy float64 reference implementations (scene signed distance, mover scripts) written from
-``../shared/scenarios.json``'s format, independently of ``envs``: tests compare against them.
+``envs/data/scenarios.json``'s format, independently of ``envs``: tests compare against them.
 """
 from __future__ import annotations
 

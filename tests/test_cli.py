@@ -18,6 +18,7 @@ import pytest
 
 from lt_sac import train as cli
 from lt_sac.checkpoint import load_checkpoint, save_checkpoint, write_atomic
+from lt_sac.training_loop import TrainedRun
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -95,7 +96,7 @@ def test_good_input_reaches_training(tmp_path, monkeypatch):
 
     def fake(config, sweep, run_dir, resume=False, progress=True):
         seen.update(config=config, sweep=sweep, run_dir=run_dir, resume=resume)
-        return {"status": "finished", "eval_success": [1.0, 1.0]}
+        return TrainedRun({"status": "finished", "eval_success": [1.0, 1.0]}, None, None)
 
     monkeypatch.setattr(cli, "train_run", fake)
     code = cli.main(["--num-envs", "8", "--steps", "5000", "--set", "hidden=[32,32]", "--seeds", "2",

@@ -9,9 +9,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+import shlex
+from concurrent.futures import ThreadPoolExecutor
+
 import pytest
 
+from experiments.common import QUICK, cell, config_of, parser, setup, train_command, write_timing
+from lt_sac import train as train_cli
+
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
 
 ENTRY_POINTS = [  # module, files it must write, rows of its table
     ("pretrain", ["pretrain.md", "pretrain.csv", "pretrain_curves_a.png"], 2),
@@ -36,12 +43,16 @@ assert sorted(sum(CHAINS, ("pretrain",))) == sorted(e[0] for e in ENTRY_POINTS)
 
 
 @pytest.fixture(scope="module")
-def folders(tmp_path_factory):
-    """Run every entry point once as CI would, ``python -m experiments.<name> --quick``."""
-    from concurrent.futures import ThreadPoolExecutor
+def cache_env(tmp_path_factory):
+    """The environment of the experiments' processes: one compile cache for all of them."""
+    return {**os.environ, "LT_SAC_CACHE_DIR": str(tmp_path_factory.mktemp("jax-cache"))}
 
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory, cache_env):
+    """Run every entry point once as CI would, ``python -m experiments.<name> --quick``."""
     out, runs = tmp_path_factory.mktemp("results"), tmp_path_factory.mktemp("runs")
-    env = {**os.environ, "LT_SAC_CACHE_DIR": str(tmp_path_factory.mktemp("jax-cache"))}
+    env = cache_env
 
     def run(modules, jobs=1):
         for module in modules:
@@ -90,8 +101,6 @@ def test_bad_jobs_is_rejected(tmp_path):
 
 
 def test_paper_reward_reading_reaches_every_cell_and_its_source(tmp_path):
-    from experiments.common import QUICK, cell, config_of, parser, setup
-
     args = parser("t").parse_args(["--quick", "--reward", "paper", "--out", str(tmp_path / "o"),
                                    "--runs", str(tmp_path / "r")])
     budget, out, runs = setup(args)
@@ -108,8 +117,6 @@ def test_paper_reward_reading_reaches_every_cell_and_its_source(tmp_path):
 
 
 def test_a_rerun_that_trained_nothing_keeps_the_recorded_timing(tmp_path):
-    from experiments.common import write_timing
-
     write_timing(tmp_path, "table2", 640.0)
     write_timing(tmp_path, "table2", 3.0, replace=False)  # every cell already finished
     write_timing(tmp_path, "table3", 4.0, replace=False)  # no entry yet: recorded
@@ -117,3 +124,42 @@ def test_a_rerun_that_trained_nothing_keeps_the_recorded_timing(tmp_path):
     assert (timings["table2"]["seconds"], timings["table3"]["seconds"]) == (640.0, 4.0)
     write_timing(tmp_path, "table2", 700.0)  # a run that trained replaces it
     assert json.loads((tmp_path / "timings.json").read_text())["table2"]["seconds"] == 700.0
+
+
+def _experiment(*argv, env=None):
+    done = subprocess.run([sys.executable, "-m", *argv], cwd=ROOT, env=env, capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+def test_the_grid_one_cell_per_process_gives_the_local_table(folders, cache_env, tmp_path):
+    """list -> each cell in its own process (as a scheduler's job array runs them) -> collect: the
+    same table as the one local run of ``folders``."""
+    env = cache_env
+    where = ["--quick", "--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs")]
+    listed = _experiment("experiments.pretrain", "--list", *where, env=env).splitlines()
+    assert [line.split("\t")[:3] for line in listed] == [
+        ["0", "sac-a-pretrain", "-"], ["1", "l-sac-a-pretrain", "-"]]
+    done = subprocess.run([sys.executable, "-m", "experiments.pretrain", "--collect", *where],
+                          cwd=ROOT, env=env, capture_output=True, text=True)
+    assert done.returncode == 2 and "0 (sac-a-pretrain)" in done.stderr  # nothing trained yet
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(lambda i: _experiment("experiments.pretrain", "--cell", str(i), *where, env=env),
+                      range(len(listed))))
+    _experiment("experiments.pretrain", "--collect", *where, env=env)
+    local, _ = folders
+    assert (tmp_path / "out" / "quick" / "pretrain.csv").read_text() == (local / "pretrain.csv").read_text()
+
+
+def test_listed_commands_make_the_cells_config(tmp_path):
+    """The train command ``--list`` prints parses (``python -m lt_sac.train``'s own parser) to the
+    config the cell trains with."""
+    args = parser("t").parse_args(["--quick", "--out", str(tmp_path / "o"), "--runs", str(tmp_path / "r")])
+    budget, _, runs = setup(args)
+    for c in (cell("b", "sac"), cell("a", "sac", "x", env=(("heading_offset", 1.0),)),
+              cell("b", "lt-sac").pretrained):
+        argv = shlex.split(shlex.join(train_command(c, budget, runs)))
+        assert argv[1:3] == ["-m", "lt_sac.train"]
+        parsed, sweep = train_cli.config_from_args(train_cli.build_parser().parse_args(argv[3:]))
+        assert parsed == config_of(c, budget, runs) and sweep == {}

@@ -1,6 +1,7 @@
 """Policy transfer (lt_sac.fusion): the FPTM blend, the clamp, frozen pretrained parameters, the
 FT-SAC / F-SAC initialisations, compatibility errors, and every transfer algorithm training."""
 import json
+import shutil
 import subprocess
 import sys
 
@@ -12,12 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lt_sac.config import make_config
-from lt_sac.fusion import (check_compatible, fusion_agent, fusion_weights, layer_mask,
-                           load_pretrained)
+from lt_sac.checkpoint import save_checkpoint
+from lt_sac.fusion import check_compatible, fusion_agent, fusion_weights, layer_mask
 from lt_sac.nn import mlp_init
 from lt_sac.policy import deterministic_action
-from lt_sac.checkpoint import save_checkpoint
-from lt_sac.train import CHECKPOINT, CONFIG
+from lt_sac.runfolder import (CHECKPOINT, CONFIG, SavedConfig, load_pretrained, read_config,
+                              with_source, write_config)
 from lt_sac.trainer import make_trainer
 
 TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
@@ -188,6 +189,23 @@ def test_a_single_scan_source_acts_on_the_newest_scan_of_a_stacked_target(biom_s
 def test_transfer_without_pretrained_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="pretrained"):
         make_config("fast", algo="t-sac")
+    (tmp_path / "config.json").write_text("{}")
+    config = make_config("fast", algo="t-sac", pretrained=str(tmp_path))  # pure data: no disk read
     with pytest.raises(ValueError, match="no checkpoint.npz"):
-        (tmp_path / "config.json").write_text("{}")
-        make_config("fast", algo="t-sac", pretrained=str(tmp_path))
+        with_source(config)
+
+
+def test_a_transfer_config_loads_after_its_source_folder_moved(biom_source, tmp_path):
+    """The source's observation options travel in the transfer run's config.json (source_env)."""
+    config = with_source(_target("ft-sac", biom_source))
+    assert dict(config.source_env)["observation"] == "biom"
+    run = tmp_path / "target"
+    run.mkdir()
+    write_config(run, SavedConfig(config, {}, [{"seed": 0}]))
+    moved = tmp_path / "moved"
+    shutil.move(str(biom_source), str(moved))
+    try:
+        loaded = read_config(run).config
+        assert loaded == config and loaded.env_options()["observation"] == "biom"
+    finally:
+        shutil.move(str(moved), str(biom_source))

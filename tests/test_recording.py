@@ -1,11 +1,10 @@
 """MCAP recordings (lt_sac.recording): a recording reads back as the rollout it recorded, the
 rollout is the env's own trajectory, a killed writer leaves a file readable up to its last flush,
-every message validates against its schema (the project's copies and ../shared's Foxglove
-originals), corrupt files raise ValueError naming the file, and timestamps are sim-time ns.
+every message validates against its schema (the project's copies in ``lt_sac/schemas``, and the
+Foxglove originals where a ``shared/foxglove-schemas`` folder sits beside the checkout), corrupt files raise ValueError naming the file, and timestamps are sim-time ns.
 
-One small env (scenario e: a static circle, a static box and four movers; 15-step episodes) and
-one compile of the recorded rollout serve the module (the cut rollout reuses the compile: equal
-``episodes * max_steps``)."""
+One small env (scenario e: a static circle, a static box and four movers; 15-step episodes)
+serves the module; the recorded rollout is ``lt_sac.rollout``'s (the one rollout of evaluation)."""
 from __future__ import annotations
 
 import copy
@@ -26,13 +25,17 @@ from mcap.reader import make_reader
 
 import envs
 from lt_sac import recording
+from lt_sac.recording import messages as message_builders
+from lt_sac.rollout import Policy, record_rollout, run_trials, trial_records
+
+REPO = Path(__file__).resolve().parents[1]
 
 SHARED_SCHEMAS = Path(__file__).resolve().parents[1].parent / "shared" / "foxglove-schemas"
 FOXGLOVE = ("foxglove.FrameTransform", "foxglove.LaserScan", "foxglove.SceneUpdate",
             "foxglove.PosesInFrame")
 MM = 0.5e-3 + 1e-6  # rounding to millimetres, plus float32 slack
-EPISODES, MAX_STEPS = 2, 40  # env episodes end by timeout at 15 steps: no cuts
-CUT_EPISODES, CUT_STEPS = 8, 10  # same episodes * max_steps: the same compiled rollout, with cuts
+EPISODES, MAX_STEPS = 3, 40  # env episodes end by timeout at 15 steps at the latest: no cuts
+CUT_EPISODES, CUT_STEPS = 8, 10  # shorter than the env's limit: episodes that do not collide are cut
 ACTION = (1.0, 0.3)
 
 
@@ -49,8 +52,8 @@ def env():
 @pytest.fixture(scope="module")
 def recorded(env, tmp_path_factory):
     path = tmp_path_factory.mktemp("rec") / "rollout.mcap"
-    data = recording.record_rollout(env, fixed_act, None, None, jax.random.key(3), EPISODES, path,
-                                    max_steps=MAX_STEPS)
+    data = record_rollout(env, Policy(fixed_act, None), jax.random.key(3), EPISODES, path,
+                          max_steps=MAX_STEPS)
     return path, data, recording.read(path)
 
 
@@ -71,30 +74,40 @@ def messages(path):
 
 # ------------------------------------------------------------------ read back == rollout == env
 def test_rollout_is_the_env_stepped_on_the_host(env, recorded):
-    """The jitted rollout records, at step k, the state the action was taken in, and the env's
-    transition: replayed with plain jitted reset/step/telemetry on the host."""
+    """The recorded rollout holds, at record k, the state the action was taken in and the env's
+    transition: the trials replayed with plain jitted (vmapped) reset/step/telemetry on the host,
+    trial after trial, each until its episode ends."""
     _, data, _ = recorded
-    observe_and_step = jax.jit(lambda s, a: (env.telemetry(s), env.step(s, a)))
-    state = jax.jit(env.reset)(jax.random.split(jax.random.key(3))[0])
-    n = len(data["done"])
+    observe_and_step = jax.jit(jax.vmap(lambda s, a: (env.telemetry(s), env.step(s, a))))
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(3), EPISODES))
+    actions = jnp.broadcast_to(jnp.asarray(ACTION), (EPISODES, 2))
+    steps = []  # per host step: (telemetry, next state), on the host
+    for _ in range(MAX_STEPS):
+        tel, state = observe_and_step(state, actions)
+        steps.append(jax.device_get((tel, state)))
     assert data["done"].sum() == EPISODES and data["done"][-1] and not data["cut"].any()
-    for k in range(n):
-        tel, state = observe_and_step(state, jnp.asarray(ACTION))
-        np.testing.assert_allclose(data["pose"][k], tel["pose"], atol=1e-6)
-        np.testing.assert_allclose(data["ranges"][k], tel["ranges"], atol=1e-6)
-        np.testing.assert_allclose(data["movers"][k], tel["movers"], atol=1e-6)
-        assert int(data["step"][k]) == int(tel["step"])
-        assert float(data["reward"][k]) == pytest.approx(float(state.reward), abs=1e-6)
-        assert bool(data["done"][k]) == bool(state.done)
-        if state.done:
-            assert int(data["outcome"][k]) == int(state.info["outcome"]) != 0
-            assert int(data["episode_length"][k]) == int(state.info["episode_length"])
-    # (key 3) the first episode ends by a collision, the second by the env's 15-step time limit
-    first = int(np.flatnonzero(data["done"])[0])
-    assert envs.OUTCOMES[data["outcome"][first]].startswith("collision")
-    assert envs.OUTCOMES[data["outcome"][-1]] == "timeout" and n - first - 1 == 15
-    assert data["step"][first + 1] == 0
-    assert data["episode"].tolist() == [0] * (first + 1) + [1] * (n - first - 1)
+    k = 0
+    for trial in range(EPISODES):
+        for tel, nxt in steps:
+            np.testing.assert_allclose(data["pose"][k], tel["pose"][trial], atol=1e-5)
+            # a beam grazing a shape is ill-conditioned: float32 fusion differences reach 0.2 mm
+            np.testing.assert_allclose(data["ranges"][k], tel["ranges"][trial], atol=MM)
+            np.testing.assert_allclose(data["movers"][k], tel["movers"][trial], atol=1e-5)
+            assert int(data["step"][k]) == int(tel["step"][trial]) and int(data["episode"][k]) == trial
+            assert float(data["reward"][k]) == pytest.approx(float(nxt.reward[trial]), abs=1e-5)
+            assert bool(data["done"][k]) == bool(nxt.done[trial])
+            k += 1
+            if nxt.done[trial]:
+                assert int(data["outcome"][k - 1]) == int(nxt.info["outcome"][trial]) != 0
+                assert int(data["episode_length"][k - 1]) == int(nxt.info["episode_length"][trial])
+                break
+    assert k == len(data["done"])
+    outcomes = {envs.OUTCOMES[o] for o in data["outcome"][data["done"]]}
+    assert "timeout" in outcomes and any(o.startswith("collision") for o in outcomes), outcomes
+
+
+def test_the_recordings_success_code_is_the_envs():
+    assert message_builders.SUCCESS_OUTCOME == envs.SUCCESS == envs.OUTCOMES.index("success")
 
 
 def test_recording_reads_back_as_the_rollout(env, recorded):
@@ -120,8 +133,9 @@ def test_recording_reads_back_as_the_rollout(env, recorded):
     np.testing.assert_allclose(met["reward"], data["reward"], atol=1e-6)
     np.testing.assert_allclose(met["episode_return"], data["episode_return"], atol=1e-6)
     np.testing.assert_allclose(met["reward_progress"], data["metrics/reward_progress"], atol=1e-6)
-    first = int(np.flatnonzero(data["done"])[0])
-    assert met["episode_length"][data["done"]].tolist() == [first + 1, n - first - 1]
+    ends = np.flatnonzero(data["done"])
+    assert met["episode_length"][data["done"]].tolist() == np.diff(np.concatenate([[-1], ends])).tolist()
+    first = int(ends[0])
     # the scene: robot, goal, the four movers where they are now, the static circle and box
     np.testing.assert_allclose(scene["robot"][:, :2], data["pose"][:, :2], atol=MM)
     np.testing.assert_allclose(scene["goal"], data["goal"], atol=MM)
@@ -150,12 +164,13 @@ def test_floats_are_rounded_to_millimetres(recorded):
 
 
 def test_episodes_cut_at_max_steps(env):
-    data = recording.rollout(env, fixed_act, None, None, jax.random.key(5), CUT_EPISODES, CUT_STEPS)
-    assert recording._rollout_fn.cache_info().currsize >= 1
+    result = jax.jit(lambda k: run_trials(env, Policy(fixed_act, None), k, trials=CUT_EPISODES,
+                                          max_steps=CUT_STEPS, telemetry=True))(jax.random.key(5))
+    data = trial_records(env, result)
     ends = np.flatnonzero(data["done"])
     assert len(ends) == CUT_EPISODES and ends[-1] == len(data["done"]) - 1
     lengths = np.diff(np.concatenate([[-1], ends]))
-    assert lengths.max() <= CUT_STEPS
+    assert lengths.max() <= CUT_STEPS and lengths.tolist() == np.asarray(result["length"]).tolist()
     cut = data["cut"][ends]
     assert cut.any()  # 10 < the env's 15-step limit: episodes that do not collide are cut
     assert (lengths[cut] == CUT_STEPS).all() and (data["outcome"][ends][cut] == 0).all()
@@ -168,7 +183,7 @@ def test_episodes_cut_at_max_steps(env):
 def test_timestamps_are_sim_time_nanoseconds(env, recorded):
     path, data, rec = recorded
     step_ns = 200_000_000
-    assert recording.dt_ns(env.config.dt) == step_ns
+    assert message_builders.dt_ns(env.config.dt) == step_ns
     for topic, f in rec.items():
         assert f["time"].dtype == np.int64
         np.testing.assert_array_equal(f["time"], np.arange(len(f["time"])) * step_ns, err_msg=topic)
@@ -200,12 +215,11 @@ def test_finished_file_has_zstd_chunks_and_a_summary(recorded):
 
 # ------------------------------------------------------------------ crash safety
 CHILD = r"""
-import importlib.util, sys, time
+import sys, time
 import numpy as np
-spec = importlib.util.spec_from_file_location("recording_child", sys.argv[1])
-rec_mod = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(rec_mod)
-rec = rec_mod.McapRecorder(sys.argv[2], 0.2, flush_every=1000, flush_on_done=False)
+from lt_sac.recording.writer import McapRecorder
+assert "jax" not in sys.modules, "writing a recording imported JAX"
+rec = McapRecorder(sys.argv[1], 0.2, flush_every=1000, flush_on_done=False)
 def tel(k):
     return {"pose": np.array([0.01 * k, -0.02 * k, 0.1 * k]), "ranges": np.full(8, 1.0 + k / 1000),
             "goal": np.array([1.0, 1.0]), "step": np.array(k)}
@@ -221,8 +235,8 @@ time.sleep(120)
 
 def test_killed_writer_leaves_a_file_readable_up_to_its_last_flush(tmp_path):
     path = tmp_path / "killed.mcap"
-    # The child loads lt_sac/recording.py on its own (it needs NumPy and mcap only, no JAX).
-    child = subprocess.Popen([sys.executable, "-c", CHILD, recording.__file__, str(path)],
+    # The child writes with NumPy and mcap only: it checks that JAX was not imported.
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], cwd=REPO,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = child.stdout.readline()
@@ -234,7 +248,7 @@ def test_killed_writer_leaves_a_file_readable_up_to_its_last_flush(tmp_path):
             child.kill()
             child.wait()
     assert child.returncode == -signal.SIGKILL
-    assert path.read_bytes()[-8:] != recording.MCAP_MAGIC  # no summary, no closing magic
+    assert path.read_bytes()[-8:] != message_builders.MCAP_MAGIC  # no summary, no closing magic
     rec = recording.read(path)
     assert set(rec) == {"/tf", "/scan", "/scene", "/trajectory", "/metrics"}
     for topic, f in rec.items():
@@ -317,7 +331,7 @@ def test_every_message_validates_against_its_schemas(recorded, training_file):
 
 
 def test_project_schemas_are_the_foxglove_ones_with_the_licence_note():
-    licence = json.loads((recording.SCHEMA_DIR / "FOXGLOVE_LICENSE.json").read_text())
+    licence = json.loads((message_builders.SCHEMA_DIR / "FOXGLOVE_LICENSE.json").read_text())
     assert licence["license"] == "MIT" and "Copyright (c) Foxglove Technologies Inc" in licence["text"]
     for name in FOXGLOVE:
         ours = recording.load_schema(name)
@@ -367,14 +381,14 @@ def _flip_inside_first_chunk(src: Path, dst: Path) -> None:
 def test_missing_or_corrupt_files_raise_value_error_naming_the_file(recorded, tmp_path):
     path = recorded[0]
     cases = {"missing.mcap": None, "empty.mcap": b"", "text.mcap": b"this is not an mcap file\n" * 4,
-             "magic_only_garbage.mcap": recording.MCAP_MAGIC + bytes(range(64)) + recording.MCAP_MAGIC}
+             "magic_only_garbage.mcap": message_builders.MCAP_MAGIC + bytes(range(64)) + message_builders.MCAP_MAGIC}
     for name, content in cases.items():
         if content is not None:
             (tmp_path / name).write_bytes(content)
     _flip_inside_first_chunk(path, tmp_path / "flipped.mcap")
     # a finished file (closing magic) that ends early is corrupt, not a killed writer's file
     data = path.read_bytes()
-    (tmp_path / "holed.mcap").write_bytes(data[:len(data) // 2] + recording.MCAP_MAGIC)
+    (tmp_path / "holed.mcap").write_bytes(data[:len(data) // 2] + message_builders.MCAP_MAGIC)
     for name in list(cases) + ["flipped.mcap", "holed.mcap"]:
         with pytest.raises(ValueError, match=name.replace(".", r"\.")):
             recording.read(tmp_path / name)

@@ -10,10 +10,13 @@ import pytest
 
 import envs
 from lt_sac.config import make_config
-from lt_sac.evaluate import run_trials, summarize_trials
+from lt_sac.evaluation import evaluate_run, summarize_trials
+from lt_sac.recording import read
+from lt_sac.rollout import Policy, run_trials
+from lt_sac.sweep import Sweep
 from lt_sac.scoring import (convergence_episode, mean_ci95, spl, student_t_quantile, uem,
                             wilson_interval)
-from lt_sac.train import train_run
+from lt_sac.training_loop import train_run
 
 # Table 4 of the paper: (S, L, E_s, R, UEM)
 TABLE4 = [(0.99, 5.66, 1250, 22.75, 0.420), (0.91, 5.72, 3000, 19.12, 0.402),
@@ -107,7 +110,7 @@ def test_spl_is_one_for_straight_paths_in_an_empty_arena(empty_env):
     from envs.freespace import shortest_path_lengths
 
     result = jax.tree_util.tree_map(np.asarray, jax.jit(
-        lambda k: run_trials(empty_env, _go_to_goal, None, None, k, 32, 500))(jax.random.PRNGKey(0)))
+        lambda k: run_trials(empty_env, Policy(_go_to_goal, None), k, trials=32, max_steps=500))(jax.random.PRNGKey(0)))
     assert (result["outcome"] == 1).all()
     scene = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), empty_env.scenes)
     shortest = np.maximum(shortest_path_lengths(scene, result["start"], result["goal"], 0.105) - 0.2, 0)
@@ -124,13 +127,13 @@ def tiny_run(tmp_path_factory):
     config = make_config("fast", hidden=(16, 16), num_envs=4, chunk_iterations=25, batch_size=32,
                          buffer_size=2_000, learning_starts=64, total_steps=64 + 3 * 100,
                          eval_trials=4, eval_every=0, seeds=2)
-    assert train_run(config, {}, run_dir, progress=False)["status"] == "finished"
-    return run_dir
+    trained = train_run(config, {}, run_dir, progress=False)
+    assert trained.summary["status"] == "finished"
+    return run_dir, trained.sweep
 
 
 def test_every_run_ends_with_recorded_episodes(tiny_run):
-    from lt_sac.recording import read
-
+    tiny_run, _ = tiny_run
     episodes = read(tiny_run / "episodes.mcap")
     done = episodes["/metrics"]["done"] == 1
     assert done.sum() == 2 and {"/tf", "/scan", "/scene", "/trajectory"} <= set(episodes)
@@ -140,22 +143,19 @@ def test_every_run_ends_with_recorded_episodes(tiny_run):
 
 
 def test_evaluating_a_run_just_trained_reuses_its_compiled_evaluation(tiny_run, monkeypatch):
-    from lt_sac.evaluate import evaluate_run
-    from lt_sac.train import Run
-
+    tiny_run, trained = tiny_run
     compiles = []
-    original = Run.compile
-    monkeypatch.setattr(Run, "compile", lambda self, *a, **kw: compiles.append(1) or original(self, *a, **kw))
-    reused = evaluate_run(tiny_run, trials=4)
+    original = Sweep.compile
+    monkeypatch.setattr(Sweep, "compile", lambda self, *a, **kw: compiles.append(1) or original(self, *a, **kw))
+    reused = evaluate_run(tiny_run, trials=4, compiled=trained)
     assert len(compiles) == 1  # the path test only: the success test is the training's program
-    monkeypatch.setattr(Run, "_last", {})
     fresh = evaluate_run(tiny_run, trials=4)
     assert len(compiles) == 3
-    strip = lambda r: json.dumps({k: v for k, v in r.items() if k != "_success_run"}, default=str)
-    assert strip(reused) == strip(fresh)
+    assert json.dumps(reused) == json.dumps(fresh)
 
 
 def test_evaluate_cli_reports_and_plots(tiny_run, tmp_path):
+    tiny_run, _ = tiny_run
     out = subprocess.run([sys.executable, "-m", "lt_sac.evaluate", str(tiny_run), "--trials", "8",
                           "--plot", str(tmp_path / "plots"), "--json", str(tmp_path / "r.json")],
                          capture_output=True, text=True, timeout=600)
@@ -171,6 +171,7 @@ def test_evaluate_cli_reports_and_plots(tiny_run, tmp_path):
 
 
 def test_evaluate_cli_bad_input_names_the_file(tiny_run, tmp_path):
+    tiny_run, _ = tiny_run
     empty = tmp_path / "empty"
     empty.mkdir()
     (empty / "config.json").write_text((tiny_run / "config.json").read_text())

@@ -22,13 +22,14 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
-import lt_sac.trainer
-from lt_sac import train as cli
+import lt_sac.sweep
 from lt_sac.checkpoint import load_checkpoint
 from lt_sac.config import SWEEPABLE, make_config
-from lt_sac.evaluate import run_trials
+from lt_sac.rollout import Policy, run_trials
 from lt_sac.sac import Hyper
+from lt_sac.sweep import sweep_runs
 from lt_sac.trainer import make_train, make_trainer
+from lt_sac.training_loop import train_run
 
 REPO = Path(__file__).resolve().parents[1]
 # 3 chunks of 25 iterations after 16 prefill iterations, 4 envs, 16-wide nets: a few seconds of
@@ -41,18 +42,18 @@ TIMING_KEYS = {"wall_time", "env_steps_per_s", "updates_per_s"}
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 SCRIPT = textwrap.dedent("""
-    import argparse, json, sys
+    import json, sys
     from pathlib import Path
 
     import jax
-    from lt_sac import train
+    from lt_sac import sweep, training_loop
     from lt_sac.config import make_config
 
     root = Path(sys.argv[1])
-    train.enable_cache(argparse.Namespace(no_cache=False, cache_dir=str(root / "cache")))
+    sweep.enable_cache(str(root / "cache"))
     runs = []
 
-    class Recording(train.Run):
+    class Recording(sweep.Sweep):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
             record = {"n_devices": self.n_devices,
@@ -66,15 +67,16 @@ SCRIPT = textwrap.dedent("""
 
             self.init = counted
 
-    train.Run = Recording
+    training_loop.Sweep = Recording
     config = make_config(**json.loads(sys.argv[2]))
-    sweep = json.loads(sys.argv[3])
+    values = json.loads(sys.argv[3])
+    train_run = lambda *a, **kw: training_loop.train_run(*a, **kw).summary
     out = {"device_count": jax.device_count()}
-    out["whole"] = train.train_run(config, sweep, root / "whole", progress=False)
-    out["first"] = train.train_run(config, sweep, root / "split", progress=False, stop_after=1)
+    out["whole"] = train_run(config, values, root / "whole", progress=False)
+    out["first"] = train_run(config, values, root / "split", progress=False, stop_after=1)
     out["first_lines"] = len((root / "split" / "metrics.jsonl").read_text().splitlines())
     out["first_has_summary"] = (root / "split" / "summary.json").exists()
-    out["rest"] = train.train_run(config, sweep, root / "split", resume=True, progress=False)
+    out["rest"] = train_run(config, values, root / "split", resume=True, progress=False)
     out["runs"] = runs
     print(json.dumps(out))
 """)
@@ -109,8 +111,8 @@ def two_devices(tmp_path_factory):
 
 
 def _sweep_inputs(config):
-    """Keys and Hyper of each run of the sweep, built as the CLI's Run builds them."""
-    runs = cli.sweep_runs(config, SWEEP)
+    """Keys and Hyper of each run of the sweep, built as ``lt_sac.sweep.Sweep`` builds them."""
+    runs = sweep_runs(config, SWEEP)
     base = config.hyper()
     hyper = Hyper(*(jnp.array([r.get(f, float(getattr(base, f))) for r in runs], jnp.float32)
                     for f in SWEEPABLE))
@@ -152,7 +154,7 @@ def _run(tree, i):
 
 # ------------------------------------------------------------------------------ seeds and sweeps
 def test_sweep_runs_enumerates_seeds_and_values():
-    runs = cli.sweep_runs(make_config(seeds=2, seed=5), {"lr": [1e-3, 3e-3], "tau": [0.01]})
+    runs = sweep_runs(make_config(seeds=2, seed=5), {"lr": [1e-3, 3e-3], "tau": [0.01]})
     assert runs == [{"seed": 5, "lr": 1e-3, "tau": 0.01}, {"seed": 6, "lr": 1e-3, "tau": 0.01},
                     {"seed": 5, "lr": 3e-3, "tau": 0.01}, {"seed": 6, "lr": 3e-3, "tau": 0.01}]
 
@@ -278,8 +280,8 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, mon
     assert config.prefill_iterations == 4 and config.num_chunks == 3
     # Chunk 0 covers env steps 5-14 of each env, chunk 1 steps 15-24: NaN rewards from step 18.
     real = make_trainer
-    monkeypatch.setattr(lt_sac.trainer, "make_trainer", lambda c, env=None, agent=None: real(c, NanBandit(17)))
-    summary = cli.train_run(config, {}, tmp_path, progress=False)
+    monkeypatch.setattr(lt_sac.sweep, "make_trainer", lambda c, *a, **kw: real(c, NanBandit(17)))
+    summary = train_run(config, {}, tmp_path, progress=False).summary
     assert summary["status"] == "nan"
     assert "critic_loss" in summary["message"] and "chunk 1" in summary["message"]
     assert str(tmp_path / "checkpoint.npz") in summary["message"]
@@ -306,8 +308,8 @@ def test_a_short_run_on_scenario_a_learns():
     hyper = config.hyper()
     state, metrics = jax.jit(make_train(config, trainer.env), compiler_options=FAST_COMPILE)(
         jax.random.PRNGKey(0))
-    evaluate = jax.jit(lambda actor, key: run_trials(trainer.env, trainer.agent.act, actor, hyper,
-                                                     key, 100, trainer.env.config.max_steps),
+    evaluate = jax.jit(lambda actor, key: run_trials(trainer.env, Policy(trainer.agent.act, actor, hyper),
+                                                     key, trials=100),
                        compiler_options=FAST_COMPILE)
     untrained = evaluate(trainer.agent.init(jax.random.PRNGKey(42)), jax.random.PRNGKey(7))
     trained = evaluate(state.params.actor, jax.random.PRNGKey(7))
