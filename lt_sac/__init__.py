@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from lt_sac.runfolder import load_pretrained
     from lt_sac.sac import Agent, Hyper, SACParams, gaussian_agent, sac_update
     from lt_sac.scoring import convergence_episode, spl, uem, wilson_interval
-    from lt_sac.trainer import TrainState, Trainer, make_train, make_trainer
+    from lt_sac.trainer import TrainState, Trainer, make_train, make_trainer, policy_params
 
 _EXPORTS = {
     "lt_sac.adam": ("AdamState", "adam_init", "adam_update"),
@@ -36,7 +36,7 @@ _EXPORTS = {
     "lt_sac.runfolder": ("load_pretrained",),
     "lt_sac.sac": ("Agent", "Hyper", "SACParams", "gaussian_agent", "sac_update"),
     "lt_sac.scoring": ("convergence_episode", "spl", "uem", "wilson_interval"),
-    "lt_sac.trainer": ("TrainState", "Trainer", "make_train", "make_trainer"),
+    "lt_sac.trainer": ("TrainState", "Trainer", "make_train", "make_trainer", "policy_params"),
 }
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 __all__ = sorted(_MODULE_OF)

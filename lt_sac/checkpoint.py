@@ -55,11 +55,15 @@ def read_meta(path: str | os.PathLike) -> dict:
         raise ValueError(f"checkpoint {path} does not exist")
     try:
         with np.load(path) as data:
-            if META not in data.files:
-                raise ValueError(f"checkpoint {path} has no metadata; not an lt-sac checkpoint")
-            return json.loads(data[META].tobytes().decode())
-    except (OSError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as e:
+            meta = data[META].tobytes() if META in data.files else None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:  # ValueError: not a zip, pickle
         raise ValueError(f"checkpoint {path} is corrupt or unreadable: {e}") from None
+    if meta is None:
+        raise ValueError(f"checkpoint {path} has no metadata; not an lt-sac checkpoint")
+    try:
+        return json.loads(meta.decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"checkpoint {path} is corrupt: its metadata is not JSON ({e})") from None
 
 
 def load_checkpoint(path: str | os.PathLike, template: Any) -> tuple[Any, dict]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -28,7 +29,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from lt_sac.config import SWEEPABLE, TrainConfig
 from lt_sac.rollout import Policy, default_max_steps, run_trials
 from lt_sac.sac import Hyper
-from lt_sac.trainer import TrainState, make_trainer
+from lt_sac.trainer import TrainState, make_trainer, policy_params
 
 CACHE_ENV = "LT_SAC_CACHE_DIR"
 DEFAULT_CACHE = Path.home() / ".cache" / "lt_sac" / "jax"
@@ -86,12 +87,15 @@ class Sweep:
         env_config = getattr(trainer.env, "config", None)
         self.dt = env_config.dt if env_config is not None else 1.0
 
-        def evaluate(params, hyper, key):
-            return run_trials(trainer.env, Policy(trainer.agent.act, params.actor, hyper), key,
+        def evaluate(policy, hyper, key):
+            return run_trials(trainer.env, Policy(trainer.act, policy, hyper), key,
                               trials=config.eval_trials, max_steps=self.max_steps)
 
         self._evaluate: Any = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
         self._evaluate_compiled: Optional[Future] = None
+        self.seconds: dict[str, float] = {}
+        """Wall-clock seconds of each ahead-of-time step: ``chunk`` and ``evaluation`` (compiles)
+        and ``alongside`` (``compile``'s companion, e.g. init: its compile and the prefill)."""
         self.template = jax.eval_shape(self.init, self.keys, self.hyper)
 
     def place(self, tree: Any) -> Any:
@@ -111,14 +115,22 @@ class Sweep:
     def compile(self, training: bool = True, alongside: Optional[Callable[[], Any]] = None) -> Any:
         """Compile the training chunk (when ``training``) ahead of time, concurrently with
         ``alongside()`` (e.g. the init that fills the replay buffer), and start compiling the
-        evaluation in the background; returns what ``alongside`` returned."""
+        evaluation in the background, to be waited for at its first use; returns what
+        ``alongside`` returned."""
+        def timed(name: str, job: Callable[[], Any]) -> Callable[[], Any]:
+            def run():
+                t0 = time.perf_counter()
+                out = job()
+                self.seconds[name] = round(time.perf_counter() - t0, 3)
+                return out
+            return run
+
         pool = ThreadPoolExecutor(2)
-        self._evaluate_compiled = pool.submit(
-            lambda: self._evaluate.lower(self.shaped().params, self.hyper,
-                                         jax.random.PRNGKey(0)).compile())
-        chunk = pool.submit(lambda: self.chunk.lower(self.shaped(), self.hyper).compile()) \
-            if training else None
-        result = alongside() if alongside is not None else None
+        self._evaluate_compiled = pool.submit(timed("evaluation", lambda: self._evaluate.lower(
+            policy_params(self.shaped()), self.hyper, jax.random.PRNGKey(0)).compile()))
+        chunk = pool.submit(timed("chunk", lambda: self.chunk.lower(self.shaped(), self.hyper)
+                                  .compile())) if training else None
+        result = timed("alongside", alongside)() if alongside is not None else None
         if chunk is not None:
             self.chunk = chunk.result()
         pool.shutdown(wait=False)
@@ -133,12 +145,12 @@ class Sweep:
         evaluation key ``PRNGKey(key_int)``, on the host."""
         evaluate = self._evaluate if self._evaluate_compiled is None else \
             self._evaluate_compiled.result()
-        return to_host(evaluate(state.params, self.hyper, jax.random.PRNGKey(key_int)))
+        return to_host(evaluate(policy_params(state), self.hyper, jax.random.PRNGKey(key_int)))
 
     def policy(self, state: TrainState, run_index: int = 0) -> Policy:
         """The deterministic policy of run ``run_index``, unbatched, on the host's default device."""
         pick = lambda tree: jax.tree_util.tree_map(lambda x: jnp.asarray(to_host(x)[run_index]), tree)
-        return Policy(self.trainer.agent.act, pick(state.params.actor), pick(self.hyper))
+        return Policy(self.trainer.act, pick(policy_params(state)), pick(self.hyper))
 
     def matches(self, config: TrainConfig, runs: list[dict[str, Any]]) -> bool:
         """Whether this sweep was compiled for ``config`` and ``runs`` (so it can evaluate them)."""

@@ -86,6 +86,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     """Train (or continue) the sweep in ``run_dir``; the summary's status is 'finished', 'nan', or
     'stopped' when ``stop_after`` chunks ran in this call (as if the process was killed right after
     that checkpoint)."""
+    t_call = time.time()
     run_dir = Path(run_dir)
     runs = sweep_runs(config, sweep)
     writer = jax.process_index() == 0
@@ -111,6 +112,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
         if writer:
             save_checkpoint(run_dir / CHECKPOINT, host_state, {"chunk": chunk, "env_steps": env_steps})
 
+    startup = round(time.time() - t_call, 3)  # until the first chunk can run
     lines = read_metrics(run_dir, start_chunk)
     episodes_done = np.sum([x["episodes"] for x in lines], axis=0) if lines else np.zeros(len(runs))
     bar.update(start_chunk * config.steps_per_chunk)
@@ -149,12 +151,14 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
             break
     bar.close()
     summary = {"status": status, "message": message, "runs": runs, "env_steps": env_steps,
-               "episodes": episodes_done.tolist(), "wall_time": round(time.time() - t_start, 3)}
+               "episodes": episodes_done.tolist(), "wall_time": round(time.time() - t_start, 3),
+               "startup_s": startup}
     if status == "stopped":
         return TrainedRun(summary, compiled, state)
     if status == "finished":
         summary.update(sweep_summary(compiled.evaluate(state, 99_999), compiled.dt))
         summary["eval_trials"] = config.eval_trials
+        summary["compile_s"] = dict(compiled.seconds)
         if config.record_episodes:
             policy = compiled.policy(state, 0)
             if writer:

@@ -109,6 +109,7 @@ def test_good_input_reaches_training(tmp_path, monkeypatch):
     assert seen["run_dir"] == tmp_path / "run" and not seen["resume"]
 
 
+@pytest.mark.slow
 def test_command_line_fails_fast_without_compiling(tmp_path):
     """The real ``python -m lt_sac.train``: status 2, the message, no traceback, no compile."""
     cases = [(["--algo", "nope"], "'nope'"), (["--env", "reward=nope"], "'nope'"),

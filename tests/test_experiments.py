@@ -18,7 +18,6 @@ from experiments.common import QUICK, cell, config_of, parser, setup, train_comm
 from lt_sac import train as train_cli
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.slow
 
 ENTRY_POINTS = [  # module, files it must write, rows of its table
     ("pretrain", ["pretrain.md", "pretrain.csv", "pretrain_curves_a.png"], 2),
@@ -68,6 +67,7 @@ def folders(tmp_path_factory, cache_env):
     return out, runs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module, files, rows", ENTRY_POINTS, ids=[e[0] for e in ENTRY_POINTS])
 def test_quick_mode_writes_tables_and_figures(folders, module, files, rows):
     out, _ = folders
@@ -84,6 +84,7 @@ def test_quick_mode_writes_tables_and_figures(folders, module, files, rows):
     assert timings[module]["seconds"] > 0
 
 
+@pytest.mark.slow
 def test_table_rows_carry_the_papers_numbers(folders):
     out, _ = folders
     with open(out / "table4.csv") as f:
@@ -133,6 +134,7 @@ def _experiment(*argv, env=None):
     return done.stdout
 
 
+@pytest.mark.slow
 def test_the_grid_one_cell_per_process_gives_the_local_table(folders, cache_env, tmp_path):
     """list -> each cell in its own process (as a scheduler's job array runs them) -> collect: the
     same table as the one local run of ``folders``."""

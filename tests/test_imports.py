@@ -5,6 +5,8 @@ a function cannot hide a circle."""
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -122,3 +124,19 @@ def test_the_checker_finds_a_circle_and_a_hidden_import(tmp_path):
     hidden = [f for _, _, f in imports_of(pkg / "b.py", modules, tmp_path)]
     assert "lt_sac.b" in edges["lt_sac.a"] and "lt_sac.a" in edges["lt_sac.b"]
     assert hidden == [True]
+
+
+def test_importing_the_project_prints_nothing():
+    """brax's env registry imports mujoco.mjx, which prints 'Failed to import warp' twice when the
+    optional warp package is absent; importing lt-sac must stay quiet."""
+    done = subprocess.run([sys.executable, "-c", "import envs, lt_sac.train, lt_sac.evaluate"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "" and "warp" not in done.stderr, (done.stdout, done.stderr)
+
+
+def test_docstrings_cite_files_a_clone_contains():
+    """No module points outside the repository (``../shared/...`` exists beside the project's
+    working folder, not in a clone)."""
+    cited = [f"{p.relative_to(REPO)}" for p in module_files().values() if "../shared" in p.read_text()]
+    assert not cited, cited

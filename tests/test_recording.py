@@ -393,3 +393,30 @@ def test_missing_or_corrupt_files_raise_value_error_naming_the_file(recorded, tm
         with pytest.raises(ValueError, match=name.replace(".", r"\.")):
             recording.read(tmp_path / name)
     assert recording.read(path)["/tf"]["x"].size  # the original is fine
+
+
+# ------------------------------------------------------------------ defects found by review
+def test_an_arena_without_statics_draws_no_phantom_shapes():
+    """(f) has movers only: its padded box and circle slots are inactive and must not appear
+    (the box mask was read as ``boxe_active`` and never found, drawing a zero box at 1e4 m)."""
+    env = envs.make("f", episode_pairs=4)
+    tel = jax.device_get(jax.jit(lambda k: env.telemetry(env.reset(k)))(jax.random.key(0)))
+    assert not np.asarray(tel["box_active"]).any() and len(tel["boxes"]) >= 1
+    msg = message_builders.scene_update(0, tel, 3.0, 0.105, 0.2)
+    ids = [e["id"] for e in msg["entities"]]
+    assert not [i for i in ids if i.startswith(("box_", "circle_"))], ids
+    assert sum(i.startswith("mover_") for i in ids) == int(np.asarray(tel["mover_active"]).sum()) > 0
+
+
+def test_no_return_beams_are_marked_by_intensity(recorded):
+    """A beam with no return reads range_max; its intensity is 0 (a return: 1), and the file's
+    metadata says so, so that a viewer can hide the false ring at the range limit."""
+    path, data, rec = recorded
+    scan = rec["/scan"]
+    no_return = data["ranges"] >= 3.5
+    assert no_return.any() and (~no_return).any()
+    np.testing.assert_array_equal(scan["intensities"], np.where(no_return, 0.0, 1.0))
+    with open(path, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert "0 = no return" in meta["lt_sac"]["scan_intensities"]
+    assert float(meta["lt_sac"]["range_max"]) == 3.5

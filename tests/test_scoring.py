@@ -10,7 +10,7 @@ import pytest
 
 import envs
 from lt_sac.config import make_config
-from lt_sac.evaluation import evaluate_run, summarize_trials
+from lt_sac.evaluation import evaluate_run, path_length, summarize_trials, table_rows
 from lt_sac.recording import read
 from lt_sac.rollout import Policy, run_trials
 from lt_sac.sweep import Sweep
@@ -132,6 +132,7 @@ def tiny_run(tmp_path_factory):
     return run_dir, trained.sweep
 
 
+@pytest.mark.slow
 def test_every_run_ends_with_recorded_episodes(tiny_run):
     tiny_run, _ = tiny_run
     episodes = read(tiny_run / "episodes.mcap")
@@ -142,6 +143,7 @@ def test_every_run_ends_with_recorded_episodes(tiny_run):
     assert len(training["chunk"]) == len(lines) == 3
 
 
+@pytest.mark.slow
 def test_evaluating_a_run_just_trained_reuses_its_compiled_evaluation(tiny_run, monkeypatch):
     tiny_run, trained = tiny_run
     compiles = []
@@ -152,8 +154,13 @@ def test_evaluating_a_run_just_trained_reuses_its_compiled_evaluation(tiny_run, 
     fresh = evaluate_run(tiny_run, trials=4)
     assert len(compiles) == 3
     assert json.dumps(reused) == json.dumps(fresh)
+    for run in fresh["runs"]:  # the UEM's L is the table's (path_length)
+        expected = uem(run["success_test"]["success"], path_length(run), run["final_return"],
+                       run["convergence_episode"])
+        assert run["uem"] == pytest.approx(expected, nan_ok=True)
 
 
+@pytest.mark.slow
 def test_evaluate_cli_reports_and_plots(tiny_run, tmp_path):
     tiny_run, _ = tiny_run
     out = subprocess.run([sys.executable, "-m", "lt_sac.evaluate", str(tiny_run), "--trials", "8",
@@ -170,6 +177,7 @@ def test_evaluate_cli_reports_and_plots(tiny_run, tmp_path):
         assert png.stat().st_size > 1000 and png.read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_evaluate_cli_bad_input_names_the_file(tiny_run, tmp_path):
     tiny_run, _ = tiny_run
     empty = tmp_path / "empty"
@@ -191,3 +199,16 @@ def test_plot_arenas_and_trajectories(empty_env, tmp_path):
                 plot_trajectories(empty_env, [np.array([[0, 0], [1, 1]])], tmp_path / "t.png",
                                   goals=[(1, 1)])):
         assert png.stat().st_size > 1000
+
+
+def test_one_rule_for_l_in_the_table_and_the_uem():
+    """L is the path test's mean path length, or the success test's when the path test has no
+    success or did not run; table_rows' L column and evaluate_run's UEM both read path_length."""
+    with_path = {"path_test": {"path_length": 3.0}, "success_test": {"path_length": 4.0}}
+    no_success = {"path_test": {"path_length": float("nan")}, "success_test": {"path_length": 4.0}}
+    not_run = {"path_test": None, "success_test": {"path_length": 4.5}}
+    assert [path_length(r) for r in (with_path, no_success, not_run)] == [3.0, 4.0, 4.5]
+    run = {**no_success, "convergence_episode": 10.0, "final_return": 2.0, "uem": 0.0}
+    run["success_test"].update(success=0.5, spl=0.4)
+    row = table_rows([{"scenario": "a", "algo": "sac", "runs": [run]}])[0]
+    assert row["L"] == 4.0

@@ -159,6 +159,7 @@ def test_sweep_runs_enumerates_seeds_and_values():
                     {"seed": 5, "lr": 3e-3, "tau": 0.01}, {"seed": 6, "lr": 3e-3, "tau": 0.01}]
 
 
+@pytest.mark.slow
 def test_different_seeds_give_different_runs(sweep):
     config, runs, (state, metrics), _ = sweep
     assert runs[0]["seed"] != runs[1]["seed"] and runs[0]["lr"] == runs[1]["lr"]
@@ -175,6 +176,7 @@ def test_different_seeds_give_different_runs(sweep):
     assert len({tuple(np.round(p, 4)) for p in pose}) == config.num_envs
 
 
+@pytest.mark.slow
 def test_vmapped_sweep_equals_runs_one_at_a_time(sweep):
     config, runs, (state, metrics), singles = sweep
     assert metrics["critic_loss"].shape == (4, config.num_chunks)
@@ -187,6 +189,7 @@ def test_vmapped_sweep_equals_runs_one_at_a_time(sweep):
     assert int(state.iteration[0]) == config.num_chunks * config.chunk_iterations
 
 
+@pytest.mark.slow
 def test_sharding_over_two_devices_gives_the_same_results(sweep, two_devices):
     config, runs, (state, metrics), _ = sweep
     out = two_devices()
@@ -218,6 +221,7 @@ def test_learning_rate_decays_linearly_to_lr_end():
 
 
 # ------------------------------------------------------------------------------ resume
+@pytest.mark.slow
 def test_resume_equals_an_uninterrupted_run(two_devices):
     out = two_devices()
     root, config = out["root"], _config()
@@ -273,6 +277,7 @@ class NanBandit(Env):
         return "jax"
 
 
+@pytest.mark.slow
 def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
     config = make_config(hidden=(8, 8), num_envs=2, batch_size=16, buffer_size=256,
                          learning_starts=8, chunk_iterations=10, total_steps=8 + 2 * 10 * 3,
@@ -299,6 +304,7 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, mon
 
 
 # ------------------------------------------------------------------------------ real learning
+@pytest.mark.slow
 def test_a_short_run_on_scenario_a_learns():
     """The fast preset on (a) for 1000 updates (16 envs, 64-wide, lr 1e-3): measured 0.6-0.7 eval
     success over three seeds (0.8 after 500 updates), against 0.00-0.04 untrained."""

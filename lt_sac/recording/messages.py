@@ -162,7 +162,7 @@ def laser_scan(time_ns: int, ranges, angles, range_max: float) -> dict:
     angles = np.asarray(angles, np.float64).ravel()
     if len(angles) != len(ranges):
         raise ValueError(f"{len(ranges)} ranges but {len(angles)} beam angles")
-    hit = ranges < range_max - 0.5 * 10.0 ** -DECIMALS
+    hit = ranges < range_max  # the env reports a beam without a return as exactly range_max
     return {"timestamp": stamp(time_ns), "frame_id": ROBOT_FRAME, "pose": pose(0.0, 0.0),
             "start_angle": rounded(angles[0], ANGLE_DECIMALS),
             "end_angle": rounded(angles[-1], ANGLE_DECIMALS), "ranges": rounded_list(ranges),
