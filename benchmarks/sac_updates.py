@@ -1,128 +1,44 @@
 """SAC update throughput: gradient updates/s of ``lt_sac.sac.sac_update`` against the matmul
-roofline and against brax's SAC, plus the cost of one replay insert into a full buffer.
+roofline and against brax's SAC (``benchmarks/brax_sac.py``), whole training iterations of both,
+and the cost of one replay insert into a full buffer.
 
-Everything below is measured in one process, in one run, with the cells interleaved (every
-repeat visits every cell once, round robin), so that background load on the machine hits all of
-them alike. Each cell is compiled ahead of time (``lower().compile()``, compile time reported
-apart), called once untimed, then timed ``--repeats`` times; a repeat is as many back-to-back
-calls as fill ``--min-time`` seconds (the carry is donated from call to call) and the figure
-reported is the median over repeats (min and max are in the JSON).
+All in one process and one run; the roofline and update cells are interleaved, and so are the
+insert cells (``harness.run_interleaved``). What each cell times, the FLOP count of one update and
+the targets: ``benchmarks/README.md``.
 
-What is timed
--------------
-roofline
-    ``jax.jit(a @ b)`` on float32 (n, n) matrices, n in ``--matmul-sizes``; GFLOP/s = 2 n^3 / t.
-    The roofline is the best of those sizes (the achievable matmul rate of this CPU in this run).
-    The same rate at the update's own shapes ((256, 256) @ (256, 256)) is reported for reference.
-update loop, ours (the trainer's inner loop)
-    ``jax.jit(lax.scan)`` of ``--updates`` iterations of exactly what ``lt_sac.trainer``'s
-    ``update`` does: split the key, ``replay_sample`` a batch of 256 from a full 100 k
-    ``ReplayBuffer`` (obs 45, action 2), ``sac_update`` (critics, actor, temperature, Polyak);
-    the diagnostics are averaged over the scan as the trainer does. Params, optimiser state and
-    key are the donated carry; the buffer is a read-only argument (as in the trainer, where it is
-    constant during the inner scan).
-update loop, brax
-    The same harness around brax 0.14.2's own SAC pieces: ``sac_networks.make_sac_networks``,
-    ``sac_losses.make_losses``, ``gradients.gradient_update_fn`` and ``optax.adam``, assembled
-    into ``sgd_step`` line for line as in ``brax/training/agents/sac/train.py`` (that function is a
-    closure inside ``train()`` and not importable; only ``pmap_axis_name`` is None since there is
-    no pmap here), preceded by ``UniformSamplingQueue.sample`` of 256 from a full 100 k buffer, as
-    ``training_step`` does with ``grad_updates_per_step=1``. The buffer state is in the donated
-    carry (its sampling key changes).
-train loop (context, not a target)
-    Whole training iterations on scenario (a) (``fast`` env options), 16 envs, one update per
-    iteration, with the buffer in two states: "filling" (capacity 100 k after a 2,000-step
-    prefill, so never full while timed) and "full" (capacity ``--loop-full-capacity``, 100 k,
-    prefilled to the brim with random actions, so every insert goes into a full buffer, as in the
-    long run of any training). Ours is ``make_trainer(...).chunk`` (jitted, donated) over
-    ``--loop-iterations`` iterations (``learning_starts`` = the prefill); brax is
-    ``brax.training.agents.sac.train`` with ``num_envs=16, grad_updates_per_step=1,
-    min_replay_size=<prefill>, max_replay_size=<capacity>, num_evals=3``, i.e. two training epochs of
-    ``--loop-iterations`` training steps each; its rate is the ``training/sps`` that brax itself
-    reports for the second epoch (the first includes the compile), divided by 16 env steps per
-    update. These cells run one after another (brax's ``train()`` is one call), not interleaved,
-    so they are more exposed to changes of the machine's load than the cells above.
-    brax 0.14.2's ``_init_training_state`` calls ``jax.device_put_replicated``, which
-    jax 0.10 removed: this script restores it (``_restore_device_put_replicated``: stack the
-    tree on a new leading device axis and ``device_put`` it) only when it is missing. NavEnv's
-    ``step`` returns a fresh ``info`` dict, dropping the keys brax's ``EpisodeWrapper`` /
-    ``AutoResetWrapper`` store there, so the brax env is ``NavEnv`` inside a three-line wrapper
-    (``KeepInfo``) that merges the previous ``info`` / ``metrics`` keys back; brax's standard
-    ``envs.training.wrap`` goes on top (its auto-reset runs on top of NavEnv's own).
-insert into a full buffer
-    ``jax.jit(lax.scan)`` over ``--inserts`` inserts of a batch of ``--insert-batch`` transitions
-    (16 = the ``fast`` preset's envs; obs 45, action 2: 95 floats per transition on both sides),
-    the buffer being the donated carry, starting and staying full. Ours: ``replay_insert``
-    (scatter at ``(index + arange(n)) % capacity``). brax: ``UniformSamplingQueue.insert``, which
-    once full rolls the whole buffer (``jnp.roll``) before every insert. Reported: ms per insert at
-    each ``--buffer-sizes`` capacity.
-
-FLOPs of one SAC update (counted analytically, matmuls only)
-------------------------------------------------------------
-A dense layer ``in -> out`` on a batch of B costs ``2 B in out`` FLOPs forward; its backward
-costs ``2 B in out`` for the weight gradient plus ``2 B in out`` for the input gradient (the input
-gradient of a first layer, whose input is data, is never formed). With obs size O, action size
-A, hidden widths h_1..h_k, the actor is ``O -> h.. -> 2A`` (mean, log std) and each of the twin
-critics is ``O + A -> h.. -> 1``. Let ``F_pi = sum_l 2 in_l out_l`` over the actor's layers and
-``F_q`` the same for one critic, ``L_pi = 2 O h_1`` and ``L_q = 2 (O + A) h_1`` their first
-layers. Per sample, ``sac_update`` runs:
-
-===========================================  =========================
-target: actor forward on s'                  F_pi
-target: twin target critics forward on s'    2 F_q
-critic loss: twin critics forward            2 F_q
-critic loss: backward (weights + inputs)     2 F_q + (2 F_q - 2 L_q)
-actor loss: actor forward                    F_pi
-actor loss: twin critics forward             2 F_q
-actor loss: critic backward (inputs only)    2 F_q
-actor loss: actor backward                   F_pi + (F_pi - L_pi)
-===========================================  =========================
-
-total ``4 F_pi + 12 F_q - L_pi - 2 L_q`` per sample, times B. At O = 45, A = 2, hidden 256 x 2,
-B = 256: F_pi = 156,160, F_q = 155,648, total 2,421,248 x 256 = 0.620 GFLOP per update; at
-64 x 2: 54.3 MFLOP. (DESIGN's "about 0.8 GFLOP" is a rougher count: three passes per
-differentiated network.) Elementwise work (activations, tanh-Gaussian, Adam over ~0.24 M
-parameters, Polyak) is not counted: it is under 2% of the total at hidden 256. XLA's own
-``cost_analysis()`` of one compiled ``sac_update`` (all ops) is reported next to the analytic
-figure as a check. % of roofline = analytic FLOPs x updates/s / roofline GFLOP/s.
-
-Targets (reported, not asserted): ours >= 80% of the roofline at hidden 256; ours >= 1.3 x
-brax's updates/s (update loop, both sizes); the full-buffer insert cost of ours independent of
-the buffer size (largest / smallest capacity <= 1.5 x).
-
-    /work/venv/bin/python benchmarks/sac_updates.py            # full, ~15 min on 2 busy cores
-    /work/venv/bin/python benchmarks/sac_updates.py --quick    # smoke (64 wide only), ~3 min
+    python benchmarks/sac_updates.py            # full, ~15 min on 2 busy cores
+    python benchmarks/sac_updates.py --quick    # smoke (64 wide only), ~3 min
 
 ``--no-brax`` skips the brax cells, ``--no-train-loop`` the train-loop cells, ``--report JSON``
-re-prints a saved result. The tables show the median repeat and the fastest ("best"); under
-other load on the CPUs the fastest repeat is the closer estimate of the machine's speed, but the
-targets are judged on the medians. Output: a table on
-stdout, JSON at ``benchmarks/results/sac_updates.json`` (``--out``).
+re-prints a saved result. The tables show the median repeat and the fastest ("best"). Output: a
+table on stdout, JSON at ``benchmarks/results/sac_updates.json`` (``--out``).
 """
 from __future__ import annotations
 
 import argparse
-from _common import int_list  # benchmarks/ is on sys.path when run as a script
-import functools
 import json
-import math
 import os
-import platform
-import statistics
-import subprocess
 import sys
 import time
 import traceback
-from datetime import datetime, timezone
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run as a script from a checkout without an editable install
-    sys.path.insert(0, str(ROOT))
+from harness import ROOT, Cell, comparisons, compile_ahead, fresh, int_list, run_interleaved, \
+    run_meta, write_json
+from lt_sac import make_config, make_trainer
+from lt_sac.replay import ReplayBuffer, replay_insert, replay_sample
+from lt_sac.sac import gaussian_agent, sac_init, sac_update
+
+try:  # brax is a dependency, but its SAC needs optax (the test extra): without it, no brax cells
+    import brax
+    import brax_sac
+except ImportError as exc:
+    brax_sac, BRAX_MISSING = None, f"{type(exc).__name__}: {exc}"
+else:
+    BRAX_MISSING = None
 
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "sac_updates.json"
 OBS, ACT = 45, 2
@@ -133,7 +49,7 @@ FULL = dict(hidden=(256, 64), batch=256, updates=(200, 500), repeats=5, min_time
 QUICK = dict(hidden=(64,), batch=256, updates=(50,), repeats=2, min_time=0.1,
              matmul_sizes=(1024,), buffer_sizes=(10_000, 100_000), inserts=(200, 10),
              insert_batch=16, loop_iterations=40, sample_buffer=10_000,
-            loop_full_capacity=10_000)
+             loop_full_capacity=10_000)
 TARGET_ROOFLINE = 0.80
 TARGET_VS_BRAX = 1.3
 TARGET_INSERT_RATIO = 1.5
@@ -141,7 +57,7 @@ TARGET_INSERT_RATIO = 1.5
 
 # ------------------------------------------------------------------------------------ FLOPs
 def update_flops(obs: int, act: int, hidden: tuple, batch: int) -> dict:
-    """Analytic matmul FLOPs of one ``sac_update`` (see the module docstring)."""
+    """Analytic matmul FLOPs of one ``sac_update`` (the count: ``benchmarks/README.md``)."""
     def dense(sizes):
         return sum(2 * a * b for a, b in zip(sizes[:-1], sizes[1:]))
 
@@ -151,76 +67,6 @@ def update_flops(obs: int, act: int, hidden: tuple, batch: int) -> dict:
     per_sample = 4 * f_pi + 12 * f_q - l_pi - 2 * l_q
     return dict(per_update=per_sample * batch, per_sample=per_sample, actor_forward=f_pi,
                 critic_forward=f_q)
-
-
-# ------------------------------------------------------------------------------------ harness
-class Cell:
-    """One timed thing: ``call(carry) -> carry`` (compiled, donating), ``ops`` per call."""
-
-    def __init__(self, name: str, call, carry, ops: int, compile_s: float, **meta):
-        self.name, self.call, self.carry, self.ops, self.compile_s = name, call, carry, ops, compile_s
-        self.meta = meta
-        self.per_op, self.cpu_share, self.load = [], [], []
-        self.calls = 1
-        self.error = None
-
-    def warm(self, min_time: float) -> None:
-        t0 = time.perf_counter()
-        self.carry = jax.block_until_ready(self.call(self.carry))
-        self.warm_s = time.perf_counter() - t0
-        self.calls = max(1, math.ceil(min_time / max(self.warm_s, 1e-6)))
-
-    def repeat(self) -> None:
-        load0, cpu0, t0 = os.getloadavg()[0], time.process_time(), time.perf_counter()
-        for _ in range(self.calls):
-            self.carry = self.call(self.carry)
-        jax.block_until_ready(self.carry)
-        dt = time.perf_counter() - t0
-        self.per_op.append(dt / (self.calls * self.ops))
-        # This process's CPU seconds per wall second (about the cores it got) and the 1-min load
-        # average: other work on the machine shows up as a low cpu_share at a high load.
-        self.cpu_share.append((time.process_time() - cpu0) / dt)
-        self.load.append((load0, os.getloadavg()[0]))
-
-    def result(self) -> dict:
-        if self.error:
-            return dict(name=self.name, error=self.error, **self.meta)
-        per = sorted(self.per_op)
-        return dict(name=self.name, seconds_per_op=statistics.median(per), seconds_per_op_min=per[0],
-                    seconds_per_op_max=per[-1], rate_per_s=1.0 / statistics.median(per),
-                    ops_per_call=self.ops, calls_per_repeat=self.calls, compile_s=self.compile_s,
-                    warmup_s=self.warm_s, cpu_share=statistics.median(self.cpu_share),
-                    loadavg_1min=[min(x[0] for x in self.load), max(x[1] for x in self.load)],
-                    **self.meta)
-
-
-def fresh(tree):
-    """A copy of ``tree`` with every leaf in its own buffer: a donated carry must not hold one
-    buffer twice (``sac_init`` and brax's init both set the target critics to the critics' arrays)."""
-    return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
-
-
-def compiled(fn, *args, donate=(0,)):
-    t0 = time.perf_counter()
-    c = jax.jit(fn, donate_argnums=donate).lower(*args).compile()
-    return c, time.perf_counter() - t0
-
-
-def run_cells(cells: list, repeats: int, min_time: float, label: str) -> None:
-    live = []
-    for c in cells:
-        if c.error:
-            continue
-        try:
-            c.warm(min_time)
-            live.append(c)
-        except Exception as exc:  # keep the other cells
-            c.error = f"{type(exc).__name__}: {exc}"
-            print(f"  {c.name}: warm-up failed: {c.error}", flush=True)
-    for r in range(repeats):
-        for c in live:
-            c.repeat()
-        print(f"  {label}: repeat {r + 1}/{repeats} done", flush=True)
 
 
 # ------------------------------------------------------------------------------------ roofline
@@ -233,19 +79,14 @@ def matmul_cell(n: int) -> Cell:
     def step(carry):
         a, b = carry
         c = a @ b
-        return c * (1.0 / jnp.sqrt(jnp.float32(n))) , b
-    call, cs = compiled(step, (a, b))
+        return c * (1.0 / jnp.sqrt(jnp.float32(n))), b
+    call, cs = compile_ahead(step, (a, b))
     return Cell(f"matmul {n}", call, (a, b), 1, cs, kind="matmul", n=n, flops=2 * n ** 3)
 
 
 # ------------------------------------------------------------------------------------ ours
-def transition_example():
-    z = jnp.zeros(())
-    return {"obs": jnp.zeros(OBS), "action": jnp.zeros(ACT), "reward": z, "next_obs": jnp.zeros(OBS),
-            "terminated": z, "truncated": z}
-
-
 def random_transitions(key, n: int) -> dict:
+    """``n`` random transitions (obs ``OBS``, action ``ACT``; 1% terminated) as a dict of arrays."""
     k = jax.random.split(key, 5)
     return {"obs": jax.random.normal(k[0], (n, OBS)),
             "action": jax.random.uniform(k[1], (n, ACT), minval=-1, maxval=1),
@@ -255,22 +96,29 @@ def random_transitions(key, n: int) -> dict:
             "truncated": jnp.zeros((n,), jnp.float32)}
 
 
-def full_ours_buffer(capacity: int, key):
-    from lt_sac.replay import ReplayBuffer
+def buffer_data(capacity: int, seed: int) -> dict:
+    """The content of a full buffer, the same on both sides for one ``seed``."""
+    return jax.jit(random_transitions, static_argnums=1)(jax.random.key(seed), capacity)
 
-    data = jax.jit(random_transitions, static_argnums=1)(key, capacity)
+
+def insert_batches(inserts: int, n: int) -> dict:
+    """``inserts`` batches of ``n`` random transitions (leading axes: insert, transition)."""
+    return jax.jit(lambda k: jax.vmap(lambda kk: random_transitions(kk, n))(
+        jax.random.split(k, inserts)))(jax.random.key(5))
+
+
+def full_ours_buffer(data: dict) -> ReplayBuffer:
+    capacity = data["obs"].shape[0]
     return ReplayBuffer(data, jnp.zeros((), jnp.int32), jnp.asarray(capacity, jnp.int32))
 
 
-def ours_update_cell(hidden: tuple, batch: int, updates: int, capacity: int) -> tuple[Cell, dict]:
-    from lt_sac.config import make_config
-    from lt_sac.replay import replay_sample
-    from lt_sac.sac import gaussian_agent, sac_init, sac_update
-
+def ours_update_cell(hidden: tuple, batch: int, updates: int, data: dict) -> Cell:
+    """``updates`` scanned iterations of what ``lt_sac.trainer``'s inner ``update`` does (split the
+    key, ``replay_sample``, ``sac_update``; diagnostics averaged) from a full buffer of ``data``."""
     hyper = make_config("fast").hyper()
     agent = gaussian_agent(OBS, ACT, hidden)
     params, opt = sac_init(jax.random.key(0), agent, OBS, ACT, hidden, hyper)
-    buffer = full_ours_buffer(capacity, jax.random.key(1))
+    buffer = full_ours_buffer(data)
     target_entropy = -float(ACT)
 
     def loop(carry, buffer, hyper):  # lt_sac.trainer's inner `update` scan, verbatim in effect
@@ -288,382 +136,158 @@ def ours_update_cell(hidden: tuple, batch: int, updates: int, capacity: int) -> 
         return (params, opt, key), {k: jnp.mean(v) for k, v in diag.items()}
 
     carry = fresh((params, opt, jax.random.key(2)))
-    c, cs = compiled(loop, carry, buffer, hyper)
+    c, cs = compile_ahead(loop, carry, buffer, hyper)
     # XLA's count for one update (all ops), as a check of the analytic count.
     one = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, target_entropy))
     b0 = jax.tree_util.tree_map(lambda d: d[:batch], buffer.data)
-    xla = _xla_flops(one, params, opt, b0, jax.random.key(3))
-    cell = Cell(f"ours {hidden[0]}x{len(hidden)}", lambda cr: c(cr, buffer, hyper)[0], carry,
+    return Cell(f"ours {hidden[0]}x{len(hidden)}", lambda cr: c(cr, buffer, hyper)[0], carry,
                 updates, cs, kind="update", impl="ours", hidden=list(hidden), batch=batch,
-                buffer_capacity=capacity)
-    return cell, dict(xla_flops_per_update=xla)
+                buffer_capacity=data["obs"].shape[0],
+                xla_flops_per_update=xla_flops(one, params, opt, b0, jax.random.key(3)))
 
 
-def _xla_flops(fn, *args):
+def xla_flops(fn, *args) -> float | None:
+    """XLA's ``cost_analysis()`` FLOPs of ``fn`` compiled for ``args`` (None where unavailable)."""
     try:
         ca = fn.lower(*args).compile().cost_analysis()
         ca = ca[0] if isinstance(ca, (list, tuple)) else ca
         return float(ca.get("flops")) if ca and "flops" in ca else None
-    except Exception:
+    except Exception:  # cost analysis is optional per backend; the analytic count stands alone
         return None
 
 
-# ------------------------------------------------------------------------------------ brax
-def _restore_device_put_replicated() -> bool:
-    """brax 0.14.2's SAC calls ``jax.device_put_replicated``, removed in jax 0.10: put it back
-    (a tree with a new leading axis of len(devices), on the first device). True if patched."""
-    if hasattr(jax, "device_put_replicated"):
-        return False
-
-    def device_put_replicated(x, devices):
-        stacked = jax.tree_util.tree_map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
-        return jax.device_put(stacked, devices[0])
-
-    jax.device_put_replicated = device_put_replicated
-    return True
-
-
-def brax_dummy_transition():
-    from brax.training import types
-
-    dummy_obs, dummy_action = jnp.zeros((OBS,)), jnp.zeros((ACT,))
-    return types.Transition(observation=dummy_obs, action=dummy_action, reward=0.0, discount=0.0,
-                            next_observation=dummy_obs,
-                            extras={"state_extras": {"truncation": 0.0}, "policy_extras": {}})
-
-
-def brax_transitions(key, n: int):
-    from brax.training import types
-
-    t = random_transitions(key, n)
-    return types.Transition(observation=t["obs"], action=t["action"], reward=t["reward"],
-                            discount=1.0 - t["terminated"], next_observation=t["next_obs"],
-                            extras={"state_extras": {"truncation": t["truncated"]},
-                                    "policy_extras": {}})
-
-
-def full_brax_buffer(capacity: int, batch: int, key):
-    from brax.training import replay_buffers
-
-    rb = replay_buffers.UniformSamplingQueue(max_replay_size=capacity,
-                                             dummy_data_sample=brax_dummy_transition(),
-                                             sample_batch_size=batch)
-    state = rb.init(jax.random.key(7))
-    flat = jax.jit(lambda k: rb._flatten_fn(brax_transitions(k, capacity)))(key)
-    assert flat.shape == state.data.shape, (flat.shape, state.data.shape)
-    state = state.replace(data=flat, insert_position=jnp.asarray(capacity, jnp.int32),
-                          sample_position=jnp.zeros((), jnp.int32))
-    return rb, state
-
-
-def brax_update_cell(hidden: tuple, batch: int, updates: int, capacity: int,
-                     lr: float = 1e-3, discounting: float = 0.99, tau: float = 0.005) -> Cell:
-    import optax
-    from brax.training import gradients, types
-    from brax.training.acme import running_statistics, specs
-    from brax.training.agents.sac import losses as sac_losses
-    from brax.training.agents.sac import networks as sac_networks
-    from brax.training.agents.sac.train import TrainingState
-
-    sac_network = sac_networks.make_sac_networks(observation_size=OBS, action_size=ACT,
-                                                 preprocess_observations_fn=lambda x, y: x,
-                                                 hidden_layer_sizes=hidden)
-    alpha_optimizer = optax.adam(learning_rate=3e-4)
-    policy_optimizer = optax.adam(learning_rate=lr)
-    q_optimizer = optax.adam(learning_rate=lr)
-    alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
-        sac_network=sac_network, reward_scaling=1.0, discounting=discounting, action_size=ACT)
-    alpha_update = gradients.gradient_update_fn(alpha_loss, alpha_optimizer, pmap_axis_name=None)
-    critic_update = gradients.gradient_update_fn(critic_loss, q_optimizer, pmap_axis_name=None)
-    actor_update = gradients.gradient_update_fn(actor_loss, policy_optimizer, pmap_axis_name=None)
-
-    # brax/training/agents/sac/train.py, sgd_step, line for line.
-    def sgd_step(carry, transitions):
-        training_state, key = carry
-        key, key_alpha, key_critic, key_actor = jax.random.split(key, 4)
-        alpha_loss, alpha_params, alpha_optimizer_state = alpha_update(
-            training_state.alpha_params, training_state.policy_params,
-            training_state.normalizer_params, transitions, key_alpha,
-            optimizer_state=training_state.alpha_optimizer_state)
-        alpha = jnp.exp(training_state.alpha_params)
-        critic_loss, q_params, q_optimizer_state = critic_update(
-            training_state.q_params, training_state.policy_params,
-            training_state.normalizer_params, training_state.target_q_params, alpha, transitions,
-            key_critic, optimizer_state=training_state.q_optimizer_state)
-        actor_loss, policy_params, policy_optimizer_state = actor_update(
-            training_state.policy_params, training_state.normalizer_params,
-            training_state.q_params, alpha, transitions, key_actor,
-            optimizer_state=training_state.policy_optimizer_state)
-        new_target_q_params = jax.tree_util.tree_map(lambda x, y: x * (1 - tau) + y * tau,
-                                                     training_state.target_q_params, q_params)
-        metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
-                   "alpha": jnp.exp(alpha_params)}
-        new_training_state = TrainingState(
-            policy_optimizer_state=policy_optimizer_state, policy_params=policy_params,
-            q_optimizer_state=q_optimizer_state, q_params=q_params,
-            target_q_params=new_target_q_params,
-            gradient_steps=training_state.gradient_steps + 1,
-            env_steps=training_state.env_steps, alpha_optimizer_state=alpha_optimizer_state,
-            alpha_params=alpha_params, normalizer_params=training_state.normalizer_params)
-        return (new_training_state, key), metrics
-
-    # brax's _init_training_state, without the replication.
-    key_policy, key_q = jax.random.split(jax.random.PRNGKey(0))
-    log_alpha = jnp.asarray(0.0, dtype=jnp.float32)
-    policy_params = sac_network.policy_network.init(key_policy)
-    q_params = sac_network.q_network.init(key_q)
-    ts = TrainingState(
-        policy_optimizer_state=policy_optimizer.init(policy_params), policy_params=policy_params,
-        q_optimizer_state=q_optimizer.init(q_params), q_params=q_params, target_q_params=q_params,
-        gradient_steps=types.UInt64(hi=0, lo=0), env_steps=types.UInt64(hi=0, lo=0),
-        alpha_optimizer_state=alpha_optimizer.init(log_alpha), alpha_params=log_alpha,
-        normalizer_params=running_statistics.init_state(specs.Array((OBS,), jnp.dtype("float32"))))
-    rb, buf = full_brax_buffer(capacity, batch, jax.random.key(1))
-
-    def loop(carry):  # training_step minus the env step: sample, then the scanned sgd_step
-        def one(c, _):
-            ts, key, buf = c
-            buf, transitions = rb.sample(buf)
-            (ts, key), metrics = sgd_step((ts, key), transitions)
-            return (ts, key, buf), metrics
-
-        carry, metrics = jax.lax.scan(one, carry, None, updates)
-        return carry, jax.tree_util.tree_map(jnp.mean, metrics)
-
-    carry = fresh((ts, jax.random.PRNGKey(2), buf))
-    c, cs = compiled(loop, carry)
-    return Cell(f"brax {hidden[0]}x{len(hidden)}", lambda cr: c(cr)[0], carry, updates, cs,
-                kind="update", impl="brax", hidden=list(hidden), batch=batch,
-                buffer_capacity=capacity)
-
-
-# ------------------------------------------------------------------------------------ train loop
-def ours_train_loop(hidden: tuple, iterations: int, repeats: int, capacity: int = 100_000,
-                    prefill: int = 2_000) -> dict:
-    from lt_sac.config import make_config
-    from lt_sac.trainer import make_trainer
-
+def ours_train_loop_cell(hidden: tuple, iterations: int, capacity: int = 100_000,
+                         prefill: int = 2_000) -> Cell:
+    """``make_trainer(fast, scenario a).chunk`` of ``iterations`` iterations (16 envs, one update
+    each), the train state donated, after a ``prefill`` of random steps."""
     cfg = make_config("fast", hidden=tuple(hidden), chunk_iterations=iterations,
                       buffer_size=capacity, num_envs=16, learning_starts=prefill,
                       total_steps=max(200_000, prefill))
     trainer = make_trainer(cfg)
     hyper = cfg.hyper()
-    t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(trainer.init)(jax.random.key(0), hyper))
-    init_s = time.perf_counter() - t0
-    chunk, cs = compiled(trainer.chunk, state, hyper)
-    times = []
-    state, _ = chunk(state, hyper)  # warm-up
-    jax.block_until_ready(state)
-    load0 = os.getloadavg()[0]
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        state, m = chunk(state, hyper)
-        jax.block_until_ready(m)
-        times.append(time.perf_counter() - t0)
-    s = statistics.median(times)
-    return dict(impl="ours", hidden=list(hidden), num_envs=16, iterations_per_call=iterations,
-                updates_per_s=iterations / s, env_steps_per_s=16 * iterations / s,
-                seconds_per_call=s, compile_s=cs, init_s=init_s, repeats=repeats,
-                buffer_capacity=capacity, prefill_env_steps=cfg.prefill_iterations * 16,
-                buffer="full" if cfg.prefill_iterations * 16 >= capacity else "filling",
-                loadavg_1min=[load0, os.getloadavg()[0]],
+    chunk, cs = compile_ahead(trainer.chunk, state, hyper)
+    prefilled = cfg.prefill_iterations * 16
+    return Cell(f"ours train loop {hidden[0]}x2", lambda s: chunk(s, hyper)[0], state, iterations,
+                cs, impl="ours", hidden=list(hidden), num_envs=16, iterations_per_call=iterations,
+                buffer_capacity=capacity, prefill_env_steps=prefilled,
+                buffer="full" if prefilled >= capacity else "filling",
                 note="make_trainer(fast, scenario a).chunk: env step + insert + sample + update")
 
 
-def brax_train_loop(hidden: tuple, iterations: int, capacity: int = 100_000,
-                    prefill: int = 2_000) -> dict:
-    from brax.envs.base import Wrapper
-    from brax.training.agents.sac import networks as sac_networks
-    from brax.training.agents.sac import train as sac_train
-
-    import envs
-    from lt_sac.config import make_config
-
-    class KeepInfo(Wrapper):
-        """NavEnv.step builds a fresh info/metrics dict; keep the keys brax's wrappers add."""
-
-        def step(self, state, action):
-            n = self.env.step(state, action)
-            return n.replace(info={**state.info, **n.info}, metrics={**state.metrics, **n.metrics})
-
-    patched = _restore_device_put_replicated()
-    cfg = make_config("fast")
-    raw = envs.make("a", **cfg.env_options())
-    epochs = []
-
-    def progress(step, metrics):
-        epochs.append(dict(env_steps=int(step), wall=time.perf_counter(),
-                           sps=float(metrics.get("training/sps", float("nan"))),
-                           walltime=float(metrics.get("training/walltime", float("nan")))))
-
-    num_envs = 16
-    prefill_env_steps = -(-prefill // num_envs) * num_envs
-    num_timesteps = prefill_env_steps + 2 * num_envs * iterations
-    t0 = time.perf_counter()
-    load0 = os.getloadavg()[0]
-    sac_train.train(environment=KeepInfo(raw), num_timesteps=num_timesteps,
-                    episode_length=raw.config.max_steps, num_envs=num_envs, num_eval_envs=16,
-                    learning_rate=1e-3, discounting=0.99, seed=0, batch_size=256, num_evals=3,
-                    tau=0.005, min_replay_size=prefill, max_replay_size=capacity,
-                    grad_updates_per_step=1,
-                    network_factory=functools.partial(sac_networks.make_sac_networks,
-                                                      hidden_layer_sizes=tuple(hidden)),
-                    progress_fn=progress)
-    total = time.perf_counter() - t0
-    train_epochs = [e for e in epochs if e["env_steps"] > 0]
-    if len(train_epochs) < 2:
-        raise RuntimeError(f"brax reported {len(train_epochs)} training epochs, expected 2")
-    sps = train_epochs[1]["sps"]
-    first_s = 2 * num_envs * iterations / 2 / train_epochs[0]["sps"]
-    return dict(impl="brax", hidden=list(hidden), num_envs=num_envs,
-                iterations_per_call=iterations, updates_per_s=sps / num_envs, env_steps_per_s=sps,
-                seconds_per_call=iterations * num_envs / sps,
-                first_epoch_s_with_compile=first_s, total_train_call_s=total,
-                buffer_capacity=capacity, prefill_env_steps=prefill_env_steps,
-                buffer="full" if prefill_env_steps >= capacity else "filling",
-                device_put_replicated_patched=patched,
-                loadavg_1min=[load0, os.getloadavg()[0]],
-                note="brax.training.agents.sac.train, 2nd epoch's training/sps / 16")
-
-
-# ------------------------------------------------------------------------------------ inserts
-def ours_insert_cell(capacity: int, inserts: int, n: int) -> Cell:
-    from lt_sac.replay import replay_insert
-
-    buf = full_ours_buffer(capacity, jax.random.key(capacity))
-    xs = jax.jit(lambda k: jax.vmap(lambda kk: random_transitions(kk, n))(jax.random.split(k, inserts)))(
-        jax.random.key(5))
+def ours_insert_cell(data: dict, inserts: dict) -> Cell:
+    """``replay_insert`` of each batch of ``inserts`` into a buffer kept full of ``data``."""
+    buf = full_ours_buffer(data)
+    count, n = inserts["obs"].shape[:2]
+    capacity = data["obs"].shape[0]
 
     def loop(buf, xs):
         return jax.lax.scan(lambda b, x: (replay_insert(b, x), None), buf, xs)[0]
 
-    c, cs = compiled(loop, buf, xs)
-    return Cell(f"ours insert {capacity}", lambda b: c(b, xs), buf, inserts, cs, kind="insert",
+    c, cs = compile_ahead(loop, buf, inserts)
+    return Cell(f"ours insert {capacity}", lambda b: c(b, inserts), buf, count, cs, kind="insert",
                 impl="ours", capacity=capacity, batch=n,
                 buffer_mb=sum(x.nbytes for x in jax.tree_util.tree_leaves(buf.data)) / 2 ** 20)
 
 
-def brax_insert_cell(capacity: int, inserts: int, n: int) -> Cell:
-    rb, buf = full_brax_buffer(capacity, 256, jax.random.key(capacity))
-    xs = jax.jit(lambda k: jax.vmap(lambda kk: brax_transitions(kk, n))(jax.random.split(k, inserts)))(
-        jax.random.key(5))
-
-    def loop(buf, xs):
-        return jax.lax.scan(lambda b, x: (rb.insert(b, x), None), buf, xs)[0]
-
-    c, cs = compiled(loop, buf, xs)
-    return Cell(f"brax insert {capacity}", lambda b: c(b, xs), buf, inserts, cs, kind="insert",
-                impl="brax", capacity=capacity, batch=n, buffer_mb=buf.data.nbytes / 2 ** 20)
+# ------------------------------------------------------------------------------------ run
+def guarded(name: str, make, **meta) -> Cell:
+    """``make()``, or a failed cell named ``name`` (with ``meta``) if it raises."""
+    try:
+        return make()
+    except Exception as exc:  # one cell failing to build must not lose the others
+        traceback.print_exc()
+        return Cell.failed(name, exc, **meta)
 
 
-# ------------------------------------------------------------------------------------ report
 def build(args) -> dict:
     t_start = time.perf_counter()
-    meta = dict(jax=jax.__version__, device=str(jax.devices()[0]), backend=jax.default_backend(),
-                cpu_count=os.cpu_count(), python=platform.python_version(),
-                machine=platform.machine(), processor=_cpu_model(), commit=git_commit(),
-                date=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                argv=sys.argv[1:], quick=args.quick, repeats=args.repeats, min_time=args.min_time,
-                batch=args.batch, obs_size=OBS, action_size=ACT,
-                loadavg_start=list(os.getloadavg()))
-    try:
-        import brax
-        meta["brax"] = brax.__version__
-    except Exception as exc:
-        meta["brax"] = f"unavailable: {exc}"
+    meta = run_meta(quick=args.quick, repeats=args.repeats, min_time=args.min_time,
+                    batch=args.batch, obs_size=OBS, action_size=ACT,
+                    brax=brax.__version__ if brax_sac else f"unavailable: {BRAX_MISSING}")
+    use_brax = brax_sac is not None and not args.no_brax
 
     # -- roofline + update loops, interleaved
-    cells = []
-    for n in args.matmul_sizes:
-        cells.append(matmul_cell(n))
+    cells = [matmul_cell(n) for n in args.matmul_sizes]
     small = matmul_cell(256)
     small.name, small.meta["reference_only"] = "matmul 256", True
     cells.append(small)
     for h, u in zip(args.hidden, args.updates):
         hidden = (h, h)
-        f = update_flops(OBS, ACT, hidden, args.batch)
-        print(f"compiling update loops, hidden {h}x2 ({f['per_update'] / 1e6:.1f} MFLOP/update)",
-              flush=True)
-        try:
-            cell, extra = ours_update_cell(hidden, args.batch, u, args.sample_buffer)
-            cell.meta.update(flops_per_update=f["per_update"], **extra)
-        except Exception as exc:
-            cell = Cell(f"ours {h}x2", None, None, u, 0.0, kind="update", impl="ours",
-                        hidden=list(hidden), batch=args.batch)
-            cell.error = f"{type(exc).__name__}: {exc}"
-            traceback.print_exc()
+        f = update_flops(OBS, ACT, hidden, args.batch)["per_update"]
+        print(f"compiling update loops, hidden {h}x2 ({f / 1e6:.1f} MFLOP/update)", flush=True)
+        meta_cell = dict(kind="update", hidden=list(hidden), batch=args.batch)
+        cell = guarded(f"ours {h}x2", lambda: ours_update_cell(
+            hidden, args.batch, u, buffer_data(args.sample_buffer, 1)), impl="ours", **meta_cell)
+        cell.meta["flops_per_update"] = f
         cells.append(cell)
-        if not args.no_brax:
-            try:
-                cell = brax_update_cell(hidden, args.batch, u, args.sample_buffer)
-                cell.meta.update(flops_per_update_ours=f["per_update"])
-            except Exception as exc:
-                cell = Cell(f"brax {h}x2", None, None, u, 0.0, kind="update", impl="brax",
-                            hidden=list(hidden), batch=args.batch)
-                cell.error = f"{type(exc).__name__}: {exc}"
-                traceback.print_exc()
+        if use_brax:
+            cell = guarded(f"brax {h}x2", lambda: brax_sac.update_cell(
+                hidden, args.batch, u, buffer_data(args.sample_buffer, 1)), impl="brax",
+                **meta_cell)
+            cell.meta["flops_per_update_ours"] = f
             cells.append(cell)
-    run_cells(cells, args.repeats, args.min_time, "roofline + update loops")
+    run_interleaved(cells, args.repeats, args.min_time, "roofline + update loops")
     res = [c.result() for c in cells]
+    del cells
     mm = [r for r in res if r["kind"] == "matmul" and "error" not in r]
     updates = [r for r in res if r["kind"] == "update"]
     roofline, roof_name, roofline_best = derive(mm, updates)
-    del cells
 
-    # -- train loops
+    # -- train loops, one after another ("filling": a 100 k buffer after a 2,000-step prefill,
+    # never full while timed; "full": capacity --loop-full-capacity prefilled to the brim, so
+    # every insert goes into a full buffer and brax rolls the whole buffer every iteration)
     loops = []
     if not args.no_train_loop:
-        # "filling": 100 k buffer after a 2,000-step prefill (never full while timed);
-        # "full": capacity --loop-full-capacity, prefilled to the brim, so every insert is into a
-        # full buffer (brax then rolls the whole buffer every iteration).
         modes = [("filling", 100_000, 2_000), ("full", args.loop_full_capacity, args.loop_full_capacity)]
         for mode, cap, prefill in modes:
             for h in args.hidden:
-                for fn in ([ours_train_loop] + ([] if args.no_brax else [brax_train_loop])):
-                    name = fn.__name__.split("_")[0]
-                    print(f"train loop {name} {h}x2, {args.loop_iterations} iterations, buffer {mode} "
-                          f"({cap:,})", flush=True)
+                print(f"train loops {h}x2, {args.loop_iterations} iterations, buffer {mode} "
+                      f"({cap:,})", flush=True)
+                cell = guarded(f"ours train loop {h}x2", lambda: ours_train_loop_cell(
+                    (h, h), args.loop_iterations, cap, prefill), impl="ours", hidden=[h, h])
+                run_interleaved([cell], max(2, args.repeats // 2), 0.0, f"ours train loop {h}x2")
+                row = cell.result()
+                del cell
+                if "error" not in row:
+                    row.update(updates_per_s=row["rate_per_s"],
+                               env_steps_per_s=16 * row["rate_per_s"],
+                               seconds_per_call=row["seconds_per_op"] * row["ops_per_call"])
+                loops.append(dict(row, mode=mode, buffer_capacity=cap))
+                if use_brax:
                     try:
-                        if fn is ours_train_loop:
-                            row = fn((h, h), args.loop_iterations, max(2, args.repeats // 2), cap, prefill)
-                        else:
-                            row = fn((h, h), args.loop_iterations, cap, prefill)
+                        row = brax_sac.train_loop((h, h), args.loop_iterations, cap, prefill)
                     except Exception as exc:
                         traceback.print_exc()
-                        row = dict(impl=name, hidden=[h, h], error=f"{type(exc).__name__}: {exc}")
-                    row.update(mode=mode, buffer_capacity=cap)
-                    loops.append(row)
+                        row = Cell.failed(f"brax train loop {h}x2", exc, impl="brax",
+                                          hidden=[h, h]).result()
+                    loops.append(dict(row, mode=mode, buffer_capacity=cap))
 
     # -- inserts, interleaved
     icells = []
     for cap in args.buffer_sizes:
         print(f"compiling inserts, capacity {cap}", flush=True)
-        for impl, fn, k in (("ours", ours_insert_cell, args.inserts[0]),
-                            ("brax", brax_insert_cell, args.inserts[1])):
-            if impl == "brax" and args.no_brax:
-                continue
-            try:
-                icells.append(fn(cap, k, args.insert_batch))
-            except Exception as exc:
-                traceback.print_exc()
-                c = Cell(f"{impl} insert {cap}", None, None, k, 0.0, kind="insert", impl=impl,
-                         capacity=cap, batch=args.insert_batch)
-                c.error = f"{type(exc).__name__}: {exc}"
-                icells.append(c)
-    run_cells(icells, args.repeats, args.min_time, "inserts")
+        meta_cell = dict(kind="insert", capacity=cap, batch=args.insert_batch)
+        icells.append(guarded(f"ours insert {cap}", lambda: ours_insert_cell(
+            buffer_data(cap, cap), insert_batches(args.inserts[0], args.insert_batch)),
+            impl="ours", **meta_cell))
+        if use_brax:
+            icells.append(guarded(f"brax insert {cap}", lambda: brax_sac.insert_cell(
+                buffer_data(cap, cap), insert_batches(args.inserts[1], args.insert_batch)),
+                impl="brax", **meta_cell))
+    run_interleaved(icells, args.repeats, args.min_time, "inserts")
     inserts = [c.result() for c in icells]
+    del icells
     for r in inserts:
         if "error" not in r:
             r["ms_per_insert"] = 1e3 * r["seconds_per_op"]
-    del icells
 
     meta["loadavg_end"] = list(os.getloadavg())
     meta["wall_s"] = time.perf_counter() - t_start
     result = dict(meta=meta, roofline_gflops=roofline, roofline_from=roof_name,
                   roofline_gflops_best=roofline_best, matmul=mm, updates=updates,
                   train_loop=loops, inserts=inserts)
-    result["targets"] = targets(result)
+    add_ratios(result)
     return result
 
 
@@ -697,6 +321,22 @@ def _get(rows, **match):
     return None
 
 
+def add_ratios(result: dict) -> None:
+    """``result["comparisons"]``: ours / brax updates/s per update-loop and train-loop cell pair,
+    refused where the two were timed under different loads (``harness.comparisons``); and
+    ``result["targets"]``."""
+    ups, loops = result["updates"], result["train_loop"]
+    widths = sorted({r["hidden"][0] for r in ups + loops}, reverse=True)
+    pairs = [(dict(what="update loop", hidden=[h, h]), _get(ups, impl="ours", hidden=[h, h]),
+              _get(ups, impl="brax", hidden=[h, h])) for h in widths]
+    pairs += [(dict(what=f"train loop, buffer {m}", hidden=[h, h]),
+               _get(loops, impl="ours", hidden=[h, h], mode=m),
+               _get(loops, impl="brax", hidden=[h, h], mode=m))
+              for m in dict.fromkeys(r["mode"] for r in loops) for h in widths]
+    result["comparisons"] = comparisons(pairs, "updates_per_s")
+    result["targets"] = targets(result)
+
+
 def targets(result: dict) -> list:
     out = []
     ups, ins = result["updates"], result["inserts"]
@@ -709,11 +349,14 @@ def targets(result: dict) -> list:
                             threshold=100 * TARGET_ROOFLINE, measured=pct,
                             measured_best=o.get("pct_roofline_best") if o else None,
                             met=None if pct is None else pct >= 100 * TARGET_ROOFLINE))
-        ratio = o["updates_per_s"] / b["updates_per_s"] if o and b else None
-        best = o["updates_per_s_best"] / b["updates_per_s_best"] if o and b else None
+        cmp = next(c for c in result["comparisons"]
+                   if c["what"] == "update loop" and c["hidden"] == [h, h])
+        ratio = cmp["ratio"]
+        best = o["updates_per_s_best"] / b["updates_per_s_best"] if ratio else None
         out.append(dict(target=f"ours / brax updates/s, update loop, hidden {h}x2",
                         threshold=TARGET_VS_BRAX, measured=ratio, measured_best=best,
-                        met=None if ratio is None else ratio >= TARGET_VS_BRAX))
+                        met=None if ratio is None else ratio >= TARGET_VS_BRAX,
+                        refused=cmp["refused"]))
     caps = sorted({r["capacity"] for r in ins})
     if len(caps) >= 2:
         lo, hi = _get(ins, impl="ours", capacity=caps[0]), _get(ins, impl="ours", capacity=caps[-1])
@@ -725,6 +368,7 @@ def targets(result: dict) -> list:
     return out
 
 
+# ------------------------------------------------------------------------------------ report
 def print_report(result: dict) -> None:
     m = result["meta"]
     print()
@@ -775,11 +419,15 @@ def print_report(result: dict) -> None:
             if "error" in r:
                 print(f"{r['impl']:<5} {hid:>7} {buf:>16} | error: {r['error']}")
                 continue
-            other = _get(result["train_loop"], impl="brax", hidden=r["hidden"],
-                         mode=r.get("mode")) if r["impl"] == "ours" else None
-            ratio = f"{r['updates_per_s'] / other['updates_per_s']:.2f}x" if other else ""
+            cmp = next((c for c in result["comparisons"] if r["impl"] == "ours" and
+                        c["what"] == f"train loop, buffer {r['mode']}" and
+                        c["hidden"] == r["hidden"]), None)
+            ratio = "" if cmp is None else ("refused" if cmp["refused"] else f"{cmp['ratio']:.2f}x")
             print(f"{r['impl']:<5} {hid:>7} {buf:>16} | {r['updates_per_s']:9.1f} "
                   f"{r['env_steps_per_s']:11.0f} {ratio:>9} | {r['note']}")
+        for c in result["comparisons"]:
+            if c["refused"] and c["what"].startswith("train loop"):
+                print(f"  ours / brax, {c['what']}, {c['hidden'][0]}x2 refused: {c['refused']}")
     print()
     print(f"insert of {result['inserts'][0]['batch'] if result['inserts'] else '-'} transitions "
           f"into a FULL buffer (scanned, donated)")
@@ -799,7 +447,8 @@ def print_report(result: dict) -> None:
         got = "-" if t["measured"] is None else f"{t['measured']:.2f}"
         best = "" if t.get("measured_best") is None else f"  (best repeats: {t['measured_best']:.2f})"
         met = "n/a" if t["met"] is None else ("MET" if t["met"] else "NOT MET")
-        print(f"  {t['target']:<52} {d} {t['threshold']:>5}: {got:>7}  {met:<7}{best}")
+        refused = f"  (ratio refused: {t['refused']})" if t.get("refused") else ""
+        print(f"  {t['target']:<52} {d} {t['threshold']:>5}: {got:>7}  {met:<7}{best}{refused}")
     print()
     print(f"load average (1 min) at start {m['loadavg_start'][0]:.1f}, at end {m['loadavg_end'][0]:.1f} "
           f"on {m['cpu_count']} CPUs (cpu = this process's CPU-seconds per wall second while timed)")
@@ -848,49 +497,19 @@ def parse_args(argv=None):
     return args
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def git_commit() -> str | None:
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "lt_sac"], cwd=ROOT,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-        return (head + ("+dirty lt_sac/" if dirty else "")) or None
-    except Exception:
-        return None
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.report:
         result = json.loads(args.report.read_text())
         derive(result["matmul"], result["updates"])
-        result["targets"] = targets(result)
+        add_ratios(result)
         print_report(result)
         return 0
     result = build(args)
     result["meta"]["out"] = str(args.out)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2, default=_json_default) + "\n")
+    write_json(args.out, result)
     print_report(result)
     return 0
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 if __name__ == "__main__":

@@ -122,7 +122,10 @@ class NavEnv(Env):
         return State(pipeline_state=sim, obs=obs, reward=zero, done=zero,
                      metrics={k: zero for k in METRIC_KEYS}, info=self._info(zero, zero, 0, zero, 0))
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def step(self, state: State, action: jax.Array, auto_reset: bool = True) -> State:
+        """One control period. ``auto_reset=False`` (a Python bool, static) keeps a finished
+        episode's last state: the returned ``obs`` is then the terminal observation (what a
+        Gymnasium env returns before ``reset``), and nothing of a new episode is computed."""
         cfg, sim = self.config, state.pipeline_state
         scene = self.scene(sim)
         key, k_episode = jax.random.split(sim.key)
@@ -166,10 +169,13 @@ class NavEnv(Env):
 
         stepped = sim._replace(pose=pose, vel=vel, pending=pending, step=step, distance=distance,
                                stuck=stuck_count, episode_return=sim.episode_return + rew, key=key)
-        fresh, fresh_centres = self._new_episode(k_episode, key, sim.episode + 1)
-        next_sim = _tree_where(done, fresh, stepped)
-        next_centres = jnp.where(done, fresh_centres, centres)
-        next_sim, obs = self._observe(next_sim, next_centres, done, k_noise)
+        if auto_reset:
+            fresh, fresh_centres = self._new_episode(k_episode, key, sim.episode + 1)
+            next_sim, new_episode = _tree_where(done, fresh, stepped), done
+            next_centres = jnp.where(done, fresh_centres, centres)
+        else:
+            next_sim, next_centres, new_episode = stepped, centres, jnp.zeros((), bool)
+        next_sim, obs = self._observe(next_sim, next_centres, new_episode, k_noise)
 
         f32 = jnp.float32
         metrics = {f"reward_{k}": v for k, v in terms.items()}

@@ -1,0 +1,36 @@
+"""Elementwise bounds of a ``NavEnv`` observation: the boxes of its gymnax and Gymnasium faces.
+
+The observation (``envs.observation.assemble``) is ``history`` scan features, then heading / pi,
+distance / arena diagonal, v / v_max and w / w_max:
+
+- scan features lie in [0, 1]: ranges are clipped to [range_min, range_max] and divided by
+  range_max; BIOM's min, mean and median likewise, and its doubled standard deviation of values in
+  [0, 1] is at most 1; a float32 mean of ranges all at range_max can round a few ulp above 1
+  (measured 1.0000001), so their bound is ``1 + ROUNDING``;
+- heading is wrapped to [-pi, pi), so heading / pi is in [-1, 1];
+- the robot never leaves the arena by more than one step, and goals keep ``start_clearance`` from
+  the walls, so distance / diagonal is in [0, 1];
+- v is clipped to [0, v_max]; w = a w_max with a in [-1, 1], unless motor noise scales it or
+  acceleration limits step it (both can leave it a little past w_max): then w is unbounded.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from envs.nav_env import NavEnv
+
+TAIL = 4
+"""Entries after the scan features: heading, distance, v, w."""
+ROUNDING = 1e-4
+"""Slack above 1 for the scan features: the float32 error of a mean over at most 360 beams is
+below 360 ulp (2e-5)."""
+
+
+def observation_bounds(nav: NavEnv) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high), each float32 (observation_size,), for ``nav``'s observation."""
+    cfg = nav.config
+    w = np.inf if cfg.motor_noise > 0 or cfg.accel_limits is not None else 1.0
+    scan = nav.observation_size - TAIL
+    low = np.concatenate([np.zeros(scan), [-1.0, 0.0, 0.0, -w]]).astype(np.float32)
+    high = np.concatenate([np.full(scan, 1.0 + ROUNDING), [1.0, 1.0, 1.0, w]]).astype(np.float32)
+    return low, high

@@ -1,0 +1,172 @@
+"""The benchmarks' shared harness (``benchmarks/harness.py``) and how ``env_throughput`` groups
+and compares its cells: ratios only under the same load, interleaved timing, the results file.
+No timing is asserted (speed lives in the benchmarks themselves)."""
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # run as scripts
+
+import env_throughput  # noqa: E402
+import harness  # noqa: E402
+
+
+def row(rate, loadavg=(1.0, 1.0), other=0.0):
+    return dict(steps_per_s=rate, loadavg_1min=list(loadavg), other_cores_busy=other)
+
+
+def test_comparisons_takes_the_ratio_under_the_same_load():
+    (c,) = harness.comparisons([(dict(n=4), row(300.0, (1.0, 1.2)), row(100.0, (1.3, 1.1)))],
+                               "steps_per_s")
+    assert c["ratio"] == pytest.approx(3.0)
+    assert c["refused"] is None and c["n"] == 4
+    assert (c["a"], c["b"]) == (300.0, 100.0)
+
+
+@pytest.mark.parametrize("a, b, why", [
+    (row(300.0, (1.0, 1.0)), row(100.0, (1.6, 1.6)), "load average"),
+    (row(300.0, other=0.0), row(100.0, other=1.0), "cores busy"),
+    (row(300.0), None, "not measured"),
+    (row(300.0), dict(error="XlaRuntimeError: OOM"), "failed"),
+    (row(300.0), dict(steps_per_s=100.0), "not recorded"),
+])
+def test_comparisons_refuses_a_pair_timed_under_different_loads(a, b, why):
+    (c,) = harness.comparisons([({}, a, b)], "steps_per_s")
+    assert c["ratio"] is None
+    assert why in c["refused"]
+
+
+def test_loads_are_compared_as_means_over_repeats():
+    # interleaved under a falling load: a short cell and a long one share the repeats' moments,
+    # so their per-repeat means agree though their first-start/last-end pairs do not
+    a = dict(row(2.0, (10.4, 6.8)), loadavg_1min_mean=8.0, other_cores_busy_mean=1.3)
+    b = dict(row(1.0, (9.0, 6.8)), loadavg_1min_mean=8.1, other_cores_busy_mean=1.4)
+    (c,) = harness.comparisons([({}, a, b)], "steps_per_s")
+    assert c["ratio"] == pytest.approx(2.0)
+    assert c["a_load"] == dict(loadavg_1min=8.0, other_cores_busy=1.3)
+    b["loadavg_1min_mean"] = 8.6
+    assert "8.00 vs 8.60" in harness.load_difference(a, b)
+
+
+def test_load_tolerance_edges():
+    tol = harness.LOAD_TOLERANCE
+    inside = row(1.0, (1.0 + tol["loadavg_1min"] * 0.99,) * 2, tol["other_cores_busy"] * 0.99)
+    outside = row(1.0, (1.0,) * 2, tol["other_cores_busy"] * 1.01)
+    assert harness.load_difference(row(1.0), inside) is None
+    assert harness.load_difference(row(1.0), outside) is not None
+
+
+def test_peer_comparison_pairs_ours_b41_with_both_jaxnav_steps_and_refuses_other_loads():
+    ours = [dict(row(1e6), scenario="b", obs_beams=41, num_envs=n, observation="raw",
+                 reward="plain") for n in (1024, 4096)]
+    peer = [dict(row(1e4), num_envs=1024, reset=True), dict(row(5e4), num_envs=1024, reset=False),
+            dict(row(1e4, (3.0, 3.0)), num_envs=4096, reset=True)]
+    rows = {(c["num_envs"], c["jaxnav"]): c for c in env_throughput.peer_comparisons(ours, peer)}
+    assert rows[1024, "step (with reset)"]["ratio"] == pytest.approx(100.0)
+    assert rows[1024, "step_env (no reset)"]["ratio"] == pytest.approx(20.0)
+    assert rows[4096, "step (with reset)"]["ratio"] is None
+    assert (4096, "step_env (no reset)") not in rows
+
+
+def plan_args(**kw):
+    base = dict(scenarios=("b", "f"), beams=(41,), envs=(256,), observations=("raw",),
+                rewards=("plain",), no_peer=False, peer_envs=(256, 1024),
+                peer_modes=("reset", "noreset"))
+    return argparse.Namespace(**dict(base, **kw))
+
+
+def test_plan_times_jaxnav_in_one_group_with_ours(monkeypatch):
+    monkeypatch.setattr(env_throughput, "JaxNav", object())  # as if jaxmarl were installed
+    groups = env_throughput.plan(plan_args())
+    with_peer = [g for g in groups if any(c[0] == "peer" for c in g)]
+    assert len(with_peer) == 2  # one per --peer-envs value
+    for g in with_peer:
+        n = g[0][3]
+        assert g[0] == ("ours", "b", 41, n, "raw", "plain")
+        assert g[1:] == [("peer", n, True), ("peer", n, False)]
+    assert sum(len(g) for g in groups) == 2 + 1 + 2 * 2  # b/256 and f/256, 1024 added for peer
+
+
+def test_plan_groups_the_variants_of_one_cell():
+    groups = env_throughput.plan(plan_args(scenarios=("b",), observations=("raw", "biom"),
+                                           rewards=("plain", "ibrm"), no_peer=True))
+    assert groups == [[("ours", "b", 41, 256, o, r) for o in ("raw", "biom")
+                       for r in ("plain", "ibrm")]]
+
+
+def test_variant_costs_slowdown_against_raw_plain():
+    def r(obs, rew, n, rates):
+        return dict(row(statistics.median(rates)), observation=obs, reward=rew, num_envs=n,
+                    steps_per_s_repeats=rates)
+
+    ours = [r("raw", "plain", 64, [100.0, 120.0, 110.0]), r("biom", "plain", 64, [50.0, 60.0, 55.0])]
+    costs = env_throughput.variant_costs(ours)
+    assert costs["env_steps_per_s"] == {"raw_plain": {"64": 110.0}, "biom_plain": {"64": 55.0}}
+    assert costs["repeats"]["biom_plain"] == [{"64": 50.0}, {"64": 60.0}, {"64": 55.0}]
+    assert costs["slowdown_vs_raw_plain"] == {"biom_plain": {"64": pytest.approx(2.0)}}
+    assert env_throughput.variant_costs(ours[:1]) is None
+
+
+def test_interleaved_cells_visit_round_robin_and_record_every_repeat():
+    log = []
+
+    def counting(name):
+        def call(carry):
+            log.append(name)
+            return carry + 1
+        return call
+
+    cells = [harness.Cell(name, counting(name), jnp.zeros(()), 10, 0.0, tag=name)
+             for name in ("a", "b")]
+    harness.run_interleaved(cells, repeats=3, min_time=0.0, label="test")
+    assert log == ["a", "b"] * 4  # warm-up, then 3 rounds of one call each
+    for c in cells:
+        res = c.result()
+        assert res["repeats"] == 3 and len(res["seconds_per_op_repeats"]) == 3
+        assert res["seconds_per_op"] == statistics.median(res["seconds_per_op_repeats"])
+        assert res["rate_per_s"] == pytest.approx(1 / res["seconds_per_op"])
+        assert res["seconds_per_op_min"] <= res["seconds_per_op"] <= res["seconds_per_op_max"]
+        assert res["loadavg_1min"][0] >= 0 and res["tag"] == c.name
+        assert len(res["loadavg_1min_repeats"]) == 3
+        assert res["loadavg_1min_mean"] == pytest.approx(
+            statistics.fmean(x for pair in res["loadavg_1min_repeats"] for x in pair))
+        assert float(c.carry) == 4.0  # the carry went through every call
+
+
+def test_a_cell_whose_warm_up_fails_is_reported_and_the_others_go_on():
+    def boom(carry):
+        raise RuntimeError("out of memory\nmore lines")
+
+    good = harness.Cell("good", lambda c: c + 1, jnp.zeros(()), 1, 0.0)
+    bad = harness.Cell("bad", boom, jnp.zeros(()), 1, 0.0, impl="x")
+    harness.run_interleaved([bad, good], repeats=2, min_time=0.0, label="test")
+    assert bad.result() == dict(name="bad", error="RuntimeError: out of memory", impl="x")
+    assert good.result()["repeats"] == 2
+
+
+def test_write_json_records_the_command_first(tmp_path):
+    path = tmp_path / "sub" / "out.json"
+    harness.write_json(path, dict(command="stale", x=np.float32(0.5), a=np.arange(3)))
+    data = json.loads(path.read_text())
+    assert list(data) == ["command", "x", "a"]
+    assert data["command"] == harness.command_line() and data["command"] != "stale"
+    assert data["x"] == 0.5 and data["a"] == [0, 1, 2]
+
+
+@pytest.mark.parametrize("text", ["", "1,x", "0,4", "-3"])
+def test_int_list_rejects_bad_input(text):
+    with pytest.raises(argparse.ArgumentTypeError, match=repr(text)):
+        harness.int_list(text)
+
+
+def test_env_throughput_cli_names_a_bad_mode(capsys):
+    with pytest.raises(SystemExit) as exc:
+        env_throughput.parse_args(["--observations", "raw,lidar"])
+    assert exc.value.code == 2
+    assert "lidar" in capsys.readouterr().err
