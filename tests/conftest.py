@@ -1,4 +1,4 @@
-"""Shared fixtures for the envs suite: each env is made once per session and its jitted functions
+"""Shared fixtures and settings of the suite: the compile settings (``FAST_COMPILE``); each env is made once per session and its jitted functions
 are shared, so every JAX compile happens at most once. ``jax.jit`` compiles lazily on first call,
 so a fixture costs only the env's construction until a test actually uses a function.
 
@@ -16,6 +16,11 @@ import pytest
 
 import envs
 from envs.scenarios import load_specs
+
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+"""Compiler options of the tests' jits (``jax.jit(f, compiler_options=FAST_COMPILE)``): XLA's
+backend optimisation level 0, the same maths in about a third of the compile time, slower code
+that the tests' short runs do not notice. Test modules import it from here."""
 
 
 def _compiled(env):

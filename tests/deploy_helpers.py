@@ -15,10 +15,10 @@ import numpy as np
 
 from lt_sac.checkpoint import save_checkpoint
 from lt_sac.trainer import make_trainer
+from conftest import FAST_COMPILE
 
 ROBOT_PYTHON = "/usr/bin/python3"
 """Debian's system Python: the robot side (rospy, NumPy 1.24, no JAX)."""
-FAST_COMPILE = {"xla_backend_optimization_level": 0}  # a third of the compile time; same maths
 
 
 def write_run_folder(path: Path, config, seeds=(0, 1)):

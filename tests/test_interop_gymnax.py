@@ -15,8 +15,8 @@ import rejax
 from rejax.compat import create as rejax_create
 
 from envs import gymnax_env
+from conftest import FAST_COMPILE
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 
 @pytest.fixture(scope="module")

@@ -111,7 +111,7 @@ def test_spl_is_one_for_straight_paths_in_an_empty_arena(empty_env):
 
     result = jax.tree_util.tree_map(np.asarray, jax.jit(
         lambda k: run_trials(empty_env, Policy(_go_to_goal, None), k, trials=32, max_steps=500))(jax.random.PRNGKey(0)))
-    assert (result["outcome"] == 1).all()
+    assert (result["outcome"] == envs.SUCCESS).all()
     scene = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), empty_env.scenes)
     shortest = np.maximum(shortest_path_lengths(scene, result["start"], result["goal"], 0.105) - 0.2, 0)
     stats = summarize_trials(result, 0.2, shortest)

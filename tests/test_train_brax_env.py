@@ -13,8 +13,8 @@ from brax.envs import get_environment
 from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper
 
 from lt_sac import make_config, make_train, make_trainer
+from conftest import FAST_COMPILE
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
 EPISODE = 200
 """Steps per episode (the time limit): the best return is 200 (+1 per upright step)."""
 

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
+import envs
 import lt_sac.sweep
 from lt_sac.checkpoint import load_checkpoint
 from lt_sac.config import SWEEPABLE, make_config
@@ -30,6 +31,7 @@ from lt_sac.sac import Hyper
 from lt_sac.sweep import sweep_runs
 from lt_sac.trainer import make_train, make_trainer
 from lt_sac.training_loop import train_run
+from conftest import FAST_COMPILE
 
 REPO = Path(__file__).resolve().parents[1]
 # 3 chunks of 25 iterations after 16 prefill iterations, 4 envs, 16-wide nets: a few seconds of
@@ -39,7 +41,6 @@ TINY = dict(hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=512, learnin
             record_episodes=0)
 SWEEP = {"lr": [1e-3, 3e-3]}  # with seeds=2: runs (0, 1e-3), (1, 1e-3), (0, 3e-3), (1, 3e-3)
 TIMING_KEYS = {"wall_time", "env_steps_per_s", "updates_per_s"}
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 SCRIPT = textwrap.dedent("""
     import json, sys
@@ -319,8 +320,8 @@ def test_a_short_run_on_scenario_a_learns():
                        compiler_options=FAST_COMPILE)
     untrained = evaluate(trainer.agent.init(jax.random.PRNGKey(42)), jax.random.PRNGKey(7))
     trained = evaluate(state.params.actor, jax.random.PRNGKey(7))
-    success_before = float(np.mean(np.asarray(untrained["outcome"]) == 1))
-    success_after = float(np.mean(np.asarray(trained["outcome"]) == 1))
+    success_before = float(np.mean(np.asarray(untrained["outcome"]) == envs.SUCCESS))
+    success_after = float(np.mean(np.asarray(trained["outcome"]) == envs.SUCCESS))
     assert success_after >= 0.4 and success_after >= success_before + 0.3, (success_before, success_after)
     # Training episodes succeed more often in the last chunk than in the first.
     rate = np.asarray(metrics["success"]) / np.maximum(np.asarray(metrics["episodes"]), 1)
