@@ -154,6 +154,7 @@ def _take(tree, i):
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
+@pytest.mark.slow
 def test_one_vmapped_batch_steps_different_scenarios(pool, pool_resets):
     batch = jax.tree_util.tree_map(lambda x: x[:64], pool_resets)
     sid = np.asarray(batch.pipeline_state.scene_id)

@@ -116,7 +116,7 @@ def replay(policy, rec: dict, convention: str) -> tuple[np.ndarray, np.ndarray, 
 
 
 SLOW = pytest.mark.slow
-PARITY = [("src-raw", 0, "ccw-inf"), ("t-sac", 1, "cw-zero"),
+PARITY = [("src-raw", 0, "ccw-inf"), pytest.param("t-sac", 1, "cw-zero", marks=SLOW),
           pytest.param("src-biom", 0, "ccw-zero", marks=SLOW),
           pytest.param("lt-sac", 1, "ccw-inf", marks=SLOW),
           pytest.param("residual", 0, "ccw-zero", marks=SLOW),

@@ -95,6 +95,7 @@ def test_weight_one_executes_the_pretrained_action():
     assert not np.allclose(a0, action)
 
 
+@pytest.mark.slow
 def test_t_sac_trains_and_leaves_the_pretrained_actor_untouched(raw_source):
     config = _target("t-sac", raw_source)
     trainer, start, state, metrics = _trained(config)
@@ -112,6 +113,7 @@ def test_t_sac_trains_and_leaves_the_pretrained_actor_untouched(raw_source):
     assert np.isfinite(float(metrics["fusion_w_std"]))
 
 
+@pytest.mark.slow
 def test_ft_sac_starts_from_the_pretrained_networks(raw_source):
     config = _target("ft-sac", raw_source)
     trainer, start, state, _ = _trained(config, chunks=1)
@@ -124,6 +126,7 @@ def test_ft_sac_starts_from_the_pretrained_networks(raw_source):
     assert all(jax.tree_util.tree_leaves(moved))
 
 
+@pytest.mark.slow
 def test_f_sac_freezes_exactly_the_first_layers(raw_source):
     config = _target("f-sac", raw_source, frozen_layers=1)
     _, start, state, _ = _trained(config)
@@ -141,6 +144,7 @@ def test_layer_mask_marks_leading_layers():
     assert [float(m["w"].max()) for m in mask] == [0.0, 0.0, 1.0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["lt-sac", "residual"])
 def test_other_transfer_algorithms_train(algo, raw_source, biom_source):
     source = biom_source if algo == "lt-sac" else raw_source
@@ -149,6 +153,7 @@ def test_other_transfer_algorithms_train(algo, raw_source, biom_source):
     assert float(metrics["episodes"]) >= 0
 
 
+@pytest.mark.slow
 def test_zero_shot_acts_as_the_pretrained_policy(raw_source):
     config = _target("zero-shot", raw_source)
     trainer = make_trainer(config)
@@ -170,6 +175,7 @@ def test_incompatible_pretrained_run_names_both_sides(biom_source):
     assert "biom" in out.stderr and "raw" in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.slow
 def test_a_single_scan_source_acts_on_the_newest_scan_of_a_stacked_target(biom_source):
     config = _target("residual", biom_source, env=(("history", 3),))
     trainer = make_trainer(config)

@@ -68,6 +68,7 @@ def test_region_statistics_batched():
 
 
 
+@pytest.mark.slow
 def test_region_statistics_under_vmap_match_one_scan_at_a_time():
     """The custom_vmap rule (batch computed with the scans innermost) under one and two vmaps,
     and a vmap over something else with the scan unbatched, equal scan-by-scan results."""
@@ -80,6 +81,7 @@ def test_region_statistics_under_vmap_match_one_scan_at_a_time():
     scaled = jax.vmap(lambda s: stats(ranges[0, 1]) * s)(jnp.arange(2.0))
     np.testing.assert_allclose(np.asarray(scaled)[1], one[0, 1], atol=1e-6)
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 5), st.integers(0, 2**31 - 1))
 def test_bitonic_sort_matches_numpy_with_ties(log_n, seed):

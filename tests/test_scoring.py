@@ -192,6 +192,7 @@ def test_evaluate_cli_bad_input_names_the_file(tiny_run, tmp_path):
     assert out.returncode == 2 and "corrupt" in out.stderr and str(empty) in out.stderr
 
 
+@pytest.mark.slow
 def test_plot_arenas_and_trajectories(empty_env, tmp_path):
     from lt_sac.plots import plot_arenas, plot_trajectories
 
