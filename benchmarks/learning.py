@@ -1,4 +1,5 @@
-"""Learning speed: wall-clock (compile included) and env steps to 0.9 success, from scratch.
+"""Learning speed: wall-clock (compile included) and env steps to 0.9 success, from scratch, and the
+targets of issue 13 checked.
 
 Every run is a fresh Python process (``--worker``), started one at a time, so that no run reuses
 another's compiled code and no two runs share the CPU; the JAX persistent compilation cache is
@@ -6,42 +7,51 @@ switched off in the worker (``jax_enable_compilation_cache = False``, no cache d
 ``LT_SAC_CACHE_DIR`` / ``~/.cache/lt_sac/jax`` cache is never enabled here), so "compile
 included" means every compile of the run is paid inside its wall-clock.
 
-A run: ``lt_sac.train.Run(config)``, what ``python -m lt_sac.train`` runs: the training chunk and
-the evaluation compiled ahead of time in threads while ``init`` (compile, then the prefill) runs;
-then chunks from a host loop until the run's wall-clock budget is spent. After every chunk the
-deterministic policy is evaluated with ``Run.evaluate`` (``lt_sac.evaluate.run_trials``, ``--eval-trials`` trials, 100 by default, eval key
-``10_000 + chunk`` as in ``lt_sac.train``); success = share of trials whose outcome is the goal.
-The clock starts before ``Run`` is built (imports excluded, reported apart) and includes the
-compiles of init, chunk and evaluation, the prefill, every chunk and every evaluation; the
-training-only seconds (chunks) are reported too. Env steps count the prefill
-(``learning_starts``) and every env of every iteration (``num_envs`` per iteration); updates are
-``chunk_iterations x updates_per_iteration`` per chunk.
+A run: ``lt_sac.sweep.Sweep(config, runs)``, what ``python -m lt_sac.train`` runs: the training
+chunk compiled ahead of time while ``init`` (compile, then the prefill) runs, the evaluation
+compiled in the background; then chunks from a host loop until the run's wall-clock budget is
+spent. After every chunk the deterministic policy is evaluated with ``Sweep.evaluate``
+(``lt_sac.rollout.run_trials``, ``--eval-trials`` trials, 100 by default, eval key ``10_000 +
+chunk`` as in ``lt_sac.train``); success = share of trials whose outcome is the goal. The clock
+starts before the ``Sweep`` is built (imports excluded, reported apart) and includes the compiles
+of init, chunk and evaluation, the prefill, every chunk and every evaluation; the training-only
+seconds (chunks) are reported too. Env steps count the prefill (``learning_starts``) and every env
+of every iteration (``num_envs`` per iteration); updates are ``chunk_iterations x
+updates_per_iteration`` per chunk.
 
-Runs (budgets are flags):
+Runs (budgets are flags; ``--preset``, default ``recipe``, the CLI's default learner, picks the
+learner of the (a), (c) and (f) runs; ``--preset fast`` measures the ``fast`` preset):
 
-- (a), ``fast`` preset, seeds 0, 1, 2 one at a time, each a ``--budget-a`` (300 s) run: the
-  time / env steps / updates at the first evaluation with success >= 0.9, and whether it held:
-  the minimum eval success over the evaluations after that one (strict reading: with 100
-  trials a policy of true success 0.95 still scores below 0.9 in about one evaluation in
-  ninety, one of 0.93 in one of eleven), and the success pooled over all of them (thousands of trials).
-- (a), ``fast`` preset, 8 seeds vmapped in one compile (a sweep of 8 runs, as ``--seeds 8``),
-  one ``--budget-a`` run: the same per seed
-  (wall-clock of the shared run), and when all 8 had reached 0.9.
-- (c) and (f), ``fast`` preset, seed 0: best eval success within ``--budget-cf`` (180 s) each.
+- (a), seeds 0, 1, 2 one at a time, each a ``--budget-a`` (360 s) run: the time / env steps /
+  updates at the first evaluation with success >= 0.9 and >= 0.95, and whether it held: the
+  minimum eval success over the evaluations after that one (strict reading: with 100 trials a
+  policy of true success 0.95 still scores below 0.9 in about one evaluation in ninety, one of 0.93
+  in one of eleven), the success pooled over all of them (thousands of trials), and the minimum
+  over the evaluations after the first minute.
+- (a), 8 seeds vmapped in one compile (a sweep of 8 runs, as ``--seeds 8``), one ``--budget-a``
+  run: the same per seed (wall-clock of the shared run), and when all 8 had reached 0.9.
+- (c) and (f), seeds 0-4 vmapped in one compile, a ``--budget-cf`` (120 s) run each: per seed the
+  time to 0.9 and 0.95 and the success pooled over the evaluations of the run's last minute.
 - (a), ``paper`` preset (256 x 2, lr 1e-4, one env, reward as written), seed 0: best eval success
   within ``--budget-paper`` (300 s); its chunks are 5,000 iterations (``--paper-chunk``).
+
+Targets (issue 13; ``TARGETS``), checked on the full budgets and printed with the measured
+figure: (a) every seed at 0.9 within 12 s of wall-clock including the cold compile, and no
+evaluation below 0.9 after the first minute of a 5-minute run; (c) and (f) every one of the 5
+seeds at 0.95 within 60 s including compile, and pooled >= 0.97 over the last minute of the 120 s
+run. Vmapped seeds share the CPU, so the (c) / (f) wall-clock is that of all 5 together.
 
 A chunk that starts before the budget runs to its end, so runs end up to one chunk (plus its
 evaluation) after the budget; every run does at least one chunk, even when compiling took the
 whole budget. The machine's 1-min load average and the process's CPU share
 (CPU-seconds per wall second) are recorded per run: other work on the CPUs slows every figure.
 
-    /work/venv/bin/python benchmarks/learning.py            # full: ~32 min on 2 cores
+    /work/venv/bin/python benchmarks/learning.py            # full: ~35 min on 2 cores
     /work/venv/bin/python benchmarks/learning.py --quick    # tiny budgets, ~5 min (compiles dominate)
-    /work/venv/bin/python benchmarks/learning.py --runs a_seeds,cf --budget-a 120
+    /work/venv/bin/python benchmarks/learning.py --runs a_seeds,cf --budget-a 120 --preset fast
 
-Output: a table on stdout, JSON at ``benchmarks/results/learning.json`` (``--out``), the
-per-chunk history of every run included.
+Output: a table and the targets on stdout, JSON at ``benchmarks/results/learning.json``
+(``--out``), the per-chunk history of every run included.
 """
 from __future__ import annotations
 
@@ -56,6 +66,8 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from harness import git_commit, write_json  # benchmarks/ is on sys.path when run as a script
+
 T_PROCESS = time.perf_counter()
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -63,25 +75,34 @@ if str(ROOT) not in sys.path:
 
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "learning.json"
 THRESHOLD = 0.9
+HIGH = 0.95
+MINUTE = 60.0
 RUN_GROUPS = ("a_seeds", "a_vmap", "cf", "paper")
-FULL = dict(budget_a=300.0, budget_cf=180.0, budget_paper=300.0, seeds=3, vmap_seeds=8,
-            eval_trials=100, paper_chunk=None, fast_chunk=None)
+FULL = dict(budget_a=360.0, budget_cf=120.0, budget_paper=300.0, seeds=3, vmap_seeds=8,
+            cf_seeds=5, eval_trials=100, paper_chunk=None, fast_chunk=None)
 QUICK = dict(budget_a=25.0, budget_cf=15.0, budget_paper=30.0, seeds=1, vmap_seeds=2,
-             eval_trials=20, paper_chunk=300, fast_chunk=200)
+             cf_seeds=2, eval_trials=20, paper_chunk=300, fast_chunk=200)
+TARGETS = dict(a_wall_s_to_090=12.0, a_min_after_first_minute=0.9, cf_wall_s_to_095=60.0,
+               cf_pooled_last_minute=0.97)
+"""Issue 13's targets: (a) every seed at 0.9 within 12 s (cold compile included) and never below
+0.9 after the first minute; (c), (f): every seed at 0.95 within 60 s, pooled >= 0.97 over the
+last minute of the 120 s run."""
 
 
 # ------------------------------------------------------------------------------------ worker
 def worker(spec: dict) -> dict:
     """One run in this (fresh) process; ``spec`` from ``plan``."""
+    # Lazy imports below: the worker times its own imports (import_s) and must turn the persistent
+    # compilation cache off before jax compiles anything.
     import jax
 
     jax.config.update("jax_enable_compilation_cache", False)
     jax.config.update("jax_compilation_cache_dir", None)
     import numpy as np
 
+    from envs.config import OUTCOMES
     from lt_sac.config import make_config
-    from lt_sac.train import Run
-    from lt_sac.trainer import OUTCOME_NAMES
+    from lt_sac.sweep import Sweep
 
     import_s = time.perf_counter() - T_PROCESS
     overrides = dict(scenario=spec["scenario"], seed=spec["seed"], eval_trials=spec["eval_trials"],
@@ -95,17 +116,17 @@ def worker(spec: dict) -> dict:
     t0 = time.perf_counter()
 
     runs = [{"seed": cfg.seed + i} for i in range(max(n_seeds, 1))]
-    run = Run(cfg, runs)  # what python -m lt_sac.train compiles and runs
+    run = Sweep(cfg, runs)  # what python -m lt_sac.train compiles and runs
     tc = time.perf_counter()
     timed = {}
 
     def init():
         tp = time.perf_counter()
-        state = jax.block_until_ready(run.init(run.keys, run.hyper))
+        state = run.start()
         timed["init_s"] = time.perf_counter() - tp
         return state
 
-    state = run.compile(alongside=init)  # chunk + evaluation compiles overlap the init
+    state = run.compile(alongside=init)  # the chunk compile overlaps the init
     compile_s = time.perf_counter() - tc
     hyper = run.hyper
 
@@ -130,7 +151,7 @@ def worker(spec: dict) -> dict:
                    wall_s=round(time.perf_counter() - t0, 3), train_s=round(train_s, 3),
                    chunk_s=round(dt, 3), eval_success=success.round(4).tolist(),
                    eval_outcomes={name: (outcome == code).mean(-1).round(4).tolist()
-                                  for code, name in enumerate(OUTCOME_NAMES, 1)},
+                                  for code, name in enumerate(OUTCOMES[1:], 1)},
                    train_episodes=np.asarray(m["episodes"]).reshape(-1).tolist(),
                    train_success=np.asarray(m.get("success", 0)).reshape(-1).tolist(),
                    finite=bool(finite))
@@ -150,34 +171,82 @@ def worker(spec: dict) -> dict:
                 config=cfg.to_dict(), history=history, summary=summarise(history, max(n_seeds, 1)))
 
 
+def first_at(history: list, succ: list, threshold: float) -> dict:
+    """Wall, training seconds, env steps and updates at the first evaluation >= ``threshold``
+    (None each when it never came)."""
+    first = next((j for j, x in enumerate(succ) if x >= threshold), None)
+    return {k: history[first][k] if first is not None else None
+            for k in ("wall_s", "train_s", "env_steps", "updates")}
+
+
 def summarise(history: list, n: int) -> dict:
-    """Per seed: first evaluation at >= THRESHOLD (wall, env steps, updates), min success after
-    it and pooled over the evaluations after it, best success; plus when every seed had reached
-    it."""
+    """Per seed: the first evaluation at >= THRESHOLD and at >= HIGH (wall, training seconds,
+    env steps, updates); the min success after the first at THRESHOLD and pooled over the
+    evaluations after it; the min over the evaluations after the first minute; the success
+    pooled over the evaluations of the run's last minute; best and final success. Plus when
+    every seed had reached THRESHOLD."""
     per = []
+    end = history[-1]["wall_s"] if history else 0.0
     for i in range(n):
         succ = [h["eval_success"][i] for h in history]
         first = next((j for j, s in enumerate(succ) if s >= THRESHOLD), None)
         rest = succ[first + 1:] if first is not None else []
         pooled = sum(rest) / len(rest) if rest else None
+        later = [x for h, x in zip(history, succ) if h["wall_s"] >= MINUTE]
+        last = [x for h, x in zip(history, succ) if h["wall_s"] >= end - MINUTE]
+        to, high = first_at(history, succ, THRESHOLD), first_at(history, succ, HIGH)
         per.append(dict(
             seed_index=i, best_success=max(succ) if succ else None,
             final_success=succ[-1] if succ else None,
             reached=first is not None,
-            wall_s_to_threshold=history[first]["wall_s"] if first is not None else None,
-            train_s_to_threshold=history[first]["train_s"] if first is not None else None,
-            env_steps_to_threshold=history[first]["env_steps"] if first is not None else None,
-            updates_to_threshold=history[first]["updates"] if first is not None else None,
+            wall_s_to_threshold=to["wall_s"], train_s_to_threshold=to["train_s"],
+            env_steps_to_threshold=to["env_steps"], updates_to_threshold=to["updates"],
+            reached_high=high["wall_s"] is not None, wall_s_to_high=high["wall_s"],
+            env_steps_to_high=high["env_steps"], updates_to_high=high["updates"],
             evals_after=len(rest), min_success_after=min(rest) if rest else None,
             pooled_success_after=pooled,
             held=(min(rest) >= THRESHOLD) if rest else None,
-            held_pooled=(pooled >= THRESHOLD) if rest else None))
-    out = dict(per_seed=per, threshold=THRESHOLD)
+            held_pooled=(pooled >= THRESHOLD) if rest else None,
+            min_after_first_minute=min(later) if later else None,
+            pooled_last_minute=sum(last) / len(last) if last else None,
+            evals_last_minute=len(last)))
+    out = dict(per_seed=per, threshold=THRESHOLD, high=HIGH)
     if per and all(p["reached"] for p in per):
         idx = max(next(j for j, h in enumerate(history) if h["eval_success"][i] >= THRESHOLD)
                   for i in range(n))
         out["all_reached_wall_s"] = history[idx]["wall_s"]
         out["all_reached_env_steps"] = history[idx]["env_steps"]
+    return out
+
+
+def targets(result: dict) -> list:
+    """Each target of ``TARGETS`` that the runs of ``result`` measure: its name, the measured
+    figure (the worst seed's), the bound, and whether every seed met it (None when a seed never
+    got there)."""
+    out = []
+
+    def check(name, runs, reading, bound, higher_is_better):
+        values = [reading(p) for r in runs for p in r["summary"]["per_seed"]]
+        if not values:
+            return
+        missing = any(v is None for v in values)
+        worst = None if missing else (min(values) if higher_is_better else max(values))
+        met = False if missing else (worst >= bound if higher_is_better else worst <= bound)
+        out.append(dict(target=name, worst_seed=worst, bound=bound, met=met,
+                        seeds=len(values), runs=[r["spec"]["name"] for r in runs]))
+
+    ok = [r for r in result["runs"] if "error" not in r]
+    a_runs = [r for r in ok if r["spec"]["group"] == "a_seeds"]
+    check("(a) s to 0.9, compile included", a_runs, lambda p: p["wall_s_to_threshold"],
+          TARGETS["a_wall_s_to_090"], False)
+    check("(a) min eval after the first minute", a_runs, lambda p: p["min_after_first_minute"],
+          TARGETS["a_min_after_first_minute"], True)
+    for arena in ("c", "f"):
+        runs = [r for r in ok if r["spec"]["group"] == "cf" and r["spec"]["scenario"] == arena]
+        check(f"({arena}) s to 0.95, compile included", runs, lambda p: p["wall_s_to_high"],
+              TARGETS["cf_wall_s_to_095"], False)
+        check(f"({arena}) pooled, last minute", runs, lambda p: p["pooled_last_minute"],
+              TARGETS["cf_pooled_last_minute"], True)
     return out
 
 
@@ -187,18 +256,18 @@ def plan(args) -> list:
     base = dict(eval_trials=args.eval_trials)
     if "a_seeds" in args.runs:
         for s in range(args.seeds):
-            specs.append(dict(base, name=f"a-fast-seed{s}", group="a_seeds", scenario="a",
-                              preset="fast", seed=s, vmap_seeds=0, budget_s=args.budget_a,
+            specs.append(dict(base, name=f"a-{args.preset}-seed{s}", group="a_seeds", scenario="a",
+                              preset=args.preset, seed=s, vmap_seeds=0, budget_s=args.budget_a,
                               chunk_iterations=args.fast_chunk))
     if "a_vmap" in args.runs:
-        specs.append(dict(base, name=f"a-fast-vmap{args.vmap_seeds}", group="a_vmap", scenario="a",
-                          preset="fast", seed=0, vmap_seeds=args.vmap_seeds, budget_s=args.budget_a,
-                          chunk_iterations=args.fast_chunk))
+        specs.append(dict(base, name=f"a-{args.preset}-vmap{args.vmap_seeds}", group="a_vmap",
+                          scenario="a", preset=args.preset, seed=0, vmap_seeds=args.vmap_seeds,
+                          budget_s=args.budget_a, chunk_iterations=args.fast_chunk))
     if "cf" in args.runs:
         for sc in ("c", "f"):
-            specs.append(dict(base, name=f"{sc}-fast-seed0", group="cf", scenario=sc, preset="fast",
-                              seed=0, vmap_seeds=0, budget_s=args.budget_cf,
-                              chunk_iterations=args.fast_chunk))
+            specs.append(dict(base, name=f"{sc}-{args.preset}-vmap{args.cf_seeds}", group="cf",
+                              scenario=sc, preset=args.preset, seed=0, vmap_seeds=args.cf_seeds,
+                              budget_s=args.budget_cf, chunk_iterations=args.fast_chunk))
     if "paper" in args.runs:
         specs.append(dict(base, name="a-paper-seed0", group="paper", scenario="a", preset="paper",
                           seed=0, vmap_seeds=0, budget_s=args.budget_paper,
@@ -231,7 +300,7 @@ def print_report(result: dict) -> None:
     print()
     print(f"learning from scratch; jax {m['jax']} on {m['device']} ({m['cpu_count']} CPUs); "
           f"success = deterministic eval, {m['eval_trials']} trials after every chunk; persistent "
-          f"compilation cache off; wall = from building the run (lt_sac.train.Run), compile included")
+          f"compilation cache off; wall = from building the run (lt_sac.sweep.Sweep), compile included")
     head = (f"{'run':<16} {'seed':>4} | {'t->0.9':>7} {'train':>6} {'steps->0.9':>10} {'upd->0.9':>8} "
             f"| {'min after':>9} {'pooled':>6} {'#ev':>3} {'best':>5} {'final':>5} | {'compile':>7} {'wall':>6} "
             f"{'upd/s':>6} {'cpu':>4} {'load':>9}")
@@ -265,6 +334,13 @@ def print_report(result: dict) -> None:
           "and evals included); train: chunk seconds only; min after: lowest eval success over "
           "the later evals (#ev) of the run; pooled: their mean; upd/s: updates (all vmapped seeds) per training second;"
           " cpu: CPU-seconds per wall second; load: 1-min load average at start-end")
+    if result.get("targets"):
+        print()
+        print("targets (issue 13; the worst seed's figure; full budgets only):")
+        for t in result["targets"]:
+            worst = "never" if t["worst_seed"] is None else f"{t['worst_seed']:.3f}"
+            print(f"  {'met    ' if t['met'] else 'NOT met'} {t['target']:<40} {worst:>8} "
+                  f"(bound {t['bound']}, {t['seeds']} seeds)")
     print(f"total wall {m['wall_s']:.0f} s; JSON: {m['out']}")
 
 
@@ -280,6 +356,9 @@ def parse_args(argv=None):
                                                       f"{FULL['budget_paper']}")
     p.add_argument("--seeds", type=int, help=f"one-at-a-time seeds on (a), default {FULL['seeds']}")
     p.add_argument("--vmap-seeds", type=int, help=f"vmapped seeds on (a), default {FULL['vmap_seeds']}")
+    p.add_argument("--cf-seeds", type=int, help=f"vmapped seeds on (c) and (f), default {FULL['cf_seeds']}")
+    p.add_argument("--preset", default="recipe", help="learner of the (a), (c), (f) runs (default "
+                                                      "recipe, the CLI's default)")
     p.add_argument("--eval-trials", type=int, help=f"trials per evaluation, default {FULL['eval_trials']}")
     p.add_argument("--paper-chunk", type=int, help="chunk_iterations of the paper run (default the preset's 5000)")
     p.add_argument("--fast-chunk", type=int, help="chunk_iterations of fast runs (default the preset's 500)")
@@ -297,20 +376,13 @@ def parse_args(argv=None):
     bad = sorted(set(args.runs) - set(RUN_GROUPS))
     if bad:
         p.error(f"--runs: unknown group(s) {bad}; allowed: {', '.join(RUN_GROUPS)}")
-    if args.seeds < 0 or args.vmap_seeds < 2 or args.eval_trials < 1:
-        p.error("--seeds must be >= 0, --vmap-seeds >= 2, --eval-trials >= 1")
+    if args.seeds < 0 or args.vmap_seeds < 2 or args.cf_seeds < 2 or args.eval_trials < 1:
+        p.error("--seeds must be >= 0, --vmap-seeds and --cf-seeds >= 2, --eval-trials >= 1")
+    from lt_sac.config import PRESETS  # lazy, as everywhere in this script: JAX after the flags
+
+    if args.preset not in PRESETS:
+        p.error(f"--preset {args.preset!r} is unknown; allowed: {', '.join(sorted(PRESETS))}")
     return args
-
-
-def git_commit():
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "lt_sac", "envs"], cwd=ROOT,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-        return (head + ("+dirty" if dirty else "")) or None
-    except Exception:
-        return None
 
 
 def main(argv=None) -> int:
@@ -319,7 +391,7 @@ def main(argv=None) -> int:
         res = worker(json.loads(args.worker))
         Path(args.worker_out).write_text(json.dumps(res))
         return 0
-    import jax
+    import jax  # lazy, as in worker: the parent process imports it only when it is not a worker
 
     t0 = time.perf_counter()
     meta = dict(jax=jax.__version__, device=str(jax.devices()[0]), cpu_count=os.cpu_count(),
@@ -337,10 +409,12 @@ def main(argv=None) -> int:
               flush=True)
         runs.append(launch(spec))
         meta["wall_s"] = time.perf_counter() - t0
-        args.out.write_text(json.dumps(result, indent=2) + "\n")  # partial results survive a kill
+        write_json(args.out, result)  # partial results survive a kill
     meta["loadavg_end"] = list(os.getloadavg())
     meta["wall_s"] = time.perf_counter() - t0
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if not args.quick:
+        result["targets"] = targets(result)
+    write_json(args.out, result)
     print_report(result)
     return 0
 

@@ -41,7 +41,10 @@ class TrainConfig:
     frozen_layers: int = 1
     """f-sac: leading layers of actor and critics kept frozen (1: the input layer)."""
     preset: str = "fast"
-    """'fast' (default: the quickest configuration to 0.9 success on (a)) or 'paper' (Table 1)."""
+    """'fast' (the quickest configuration to 0.9 success on (a) of the first measurements, which
+    every committed experiment records; the field defaults are its values), 'recipe' (the CLI's
+    default: ``fast`` with the reward and the learner options that won in experiments/recipe.py)
+    or 'paper' (Table 1)."""
     env: tuple = ()
     """Extra env options as ((name, value), ...), applied after the algorithm's and preset's."""
     num_envs: int = 16
@@ -88,6 +91,9 @@ class TrainConfig:
     actor_every: int = 1
     """[O] Critic updates per actor and temperature update (TD3 delays the policy by 2); must
     divide ``chunk_iterations * updates_per_iteration``."""
+    crossq: bool = False
+    """[O] CrossQ (``lt_sac.sac``): batch renormalisation in the critics, the current and next
+    state-action pairs through them as one batch, no target critics (``tau`` unused)."""
     seeds: int = 1
     """Independent runs vmapped in one compile (seed, seed + 1, ...)."""
     seed: int = 0
@@ -142,7 +148,7 @@ class TrainConfig:
         self._check_recipe()
 
     def _check_recipe(self) -> None:
-        """Validate the learner options (layer_norm, obs_norm, n_step, actor_every)."""
+        """Validate the learner options (layer_norm, obs_norm, n_step, actor_every, crossq)."""
         if self.layer_norm not in LAYER_NORMS:
             raise ValueError(f"layer_norm = {self.layer_norm!r} is unknown; allowed: "
                              f"{', '.join(LAYER_NORMS)}")
@@ -163,6 +169,18 @@ class TrainConfig:
             raise ValueError(f"actor_every = {self.actor_every} must divide chunk_iterations * "
                              f"updates_per_iteration = "
                              f"{self.chunk_iterations * self.updates_per_iteration}")
+        preset_reward = PRESET_ENV[self.preset].get("reward")
+        if ALGO_ENV[self.algo].get("reward") == "ibrm" and preset_reward not in (None, "ibrm") \
+                and "reward" not in dict(self.env):
+            raise ValueError(f"preset {self.preset!r} trains with the {preset_reward!r} reward, which "
+                             f"would replace {self.algo}'s IBRM: use preset 'fast' or 'paper' (the "
+                             f"paper's algorithms as defined), or set the env option reward")
+        if self.crossq and self.critic_layer_norm:
+            raise ValueError(f"crossq renormalises the critics' batches: layer_norm = "
+                             f"{self.layer_norm!r} must leave the critics out ('none' or 'actor')")
+        if self.crossq and self.algo in ("ft-sac", "f-sac"):
+            raise ValueError(f"crossq builds its own critics; algo {self.algo!r} starts from the "
+                             f"source's")
         if self.algo in TRANSFER_ALGOS:
             if self.obs_norm:
                 raise ValueError(f"obs_norm applies to sac and l-sac; algo {self.algo!r} acts "
@@ -252,6 +270,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "fast": dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=100_000,
                  updates_per_iteration=1, learning_starts=2_000, total_steps=200_000,
                  chunk_iterations=500),
+    # [M] see README "Recipe" (experiments/recipe.py): fast's networks, envs, update-to-data
+    # ratio and schedule, with 3-step returns (and the reward of PRESET_ENV["recipe"]).
+    "recipe": dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=100_000,
+                   updates_per_iteration=1, learning_starts=2_000, total_steps=200_000,
+                   chunk_iterations=500, n_step=3),
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
                   updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
@@ -261,6 +284,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 PRESET_ENV: dict[str, dict[str, Any]] = {
     # [M] the heading correction (envs.reward): without it SAC learns to creep and time out.
     "fast": {"heading_offset": math.pi},
+    # [M] the heading correction, progress as a potential (envs.reward) and collision -10
+    # (experiments.best: every failure on (c) and (f) is a collision); with 3-step returns.
+    "recipe": {"heading_offset": math.pi, "reward": "potential", "collision_reward": -10.0},
     # [P] the reward exactly as written.
     "paper": {},
 }

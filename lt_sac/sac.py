@@ -2,16 +2,33 @@
 automatic temperature, and an actor given as an ``Agent`` so that plain SAC and the fusion policy
 of FPTM (``lt_sac.fusion``) share one update.
 
-Per update, on a batch ``(s, a, r, s', terminated, truncated)``:
+Per update, on a batch ``(s, a, r, s', terminated, truncated)`` (and, for n-step returns,
+``steps``: ``lt_sac.nstep``):
 
-- critic: ``y = r + gamma (1 - terminated) (min_i Q'_i(s', a') - alpha log pi(a'|s'))`` with
-  ``a' ~ pi(.|s')``, loss ``sum_i mean (Q_i(s, a) - y)^2``. A timeout is not terminal (no cut of
-  the bootstrap); the one transition per timeout whose ``s'`` is already the next episode's first
-  observation (auto-reset) is left out of the critic loss, as brax's SAC does.
+- critic: ``y = r + gamma^steps (1 - terminated) (min_i Q'_i(s', a') - alpha log pi(a'|s'))`` with
+  ``a' ~ pi(.|s')`` (``steps = 1`` when the batch has none), loss ``sum_i mean (Q_i(s, a) - y)^2``.
+  A timeout is not terminal (no cut of the bootstrap); the one transition per timeout whose ``s'``
+  is already the next episode's first observation (auto-reset) is left out of the critic loss, as
+  brax's SAC does.
 - actor: ``mean(alpha log pi(a_new|s) - min_i Q_i(s, a))`` with ``a`` the executed action (for
-  plain SAC ``a = a_new``).
+  plain SAC ``a = a_new``), on the critics just updated.
 - temperature: ``-log_alpha * mean(log pi(a_new|s) + target_entropy)``, target entropy -dim(A).
 - targets: ``Q' <- tau Q + (1 - tau) Q'``.
+
+CrossQ (Bhatt et al., ICLR 2024; ``crossq=True``, critics made with ``batch_renorm``): no target
+critics; the critics see ``(s, a)`` and ``(s', a')`` as one joint batch through batch
+renormalisation in training mode, ``[Q(s, a), Q(s', a')] = Q_train([s; s'], [a; a'])``, and the
+target is built from the second half, ``y = r + gamma^steps (1 - terminated) (min_i Q_i(s', a')
+- alpha log pi(a'|s'))`` with the gradient stopped; the critics' running statistics move with that
+batch; the actor's loss applies the critics with their running statistics. ``target_critic`` is
+kept equal to the critics (no Polyak average), so the state has one shape for both variants.
+
+``update_actor`` (a traced bool) gates the actor and temperature steps with ``lax.cond`` (TD3's
+delayed policy update, FastTD3's ``policy_frequency``): the critics and targets step every update,
+the actor and temperature only when it is true; skipped, their parameters and Adam states are left
+exactly as they were (no momentum step) and their diagnostics are NaN ("not measured"). Layer
+normalisation of actor or critics is carried by their parameters (``lt_sac.nn``), so the update
+is the same function for every architecture and every ``Agent``.
 """
 from __future__ import annotations
 
@@ -21,7 +38,8 @@ import jax
 import jax.numpy as jnp
 
 from lt_sac.adam import AdamState, adam_init, adam_update
-from lt_sac.nn import mlp_apply, mlp_init
+from lt_sac.nn import mlp_apply, mlp_apply_train, mlp_init, with_input_norm
+from lt_sac.normalize import RunningStats
 from lt_sac.policy import deterministic_action, sample_action
 
 
@@ -66,17 +84,22 @@ class SACOptState(NamedTuple):
     alpha: AdamState
 
 
-def gaussian_agent(obs_size: int, action_size: int, hidden: tuple[int, ...]) -> Agent:
-    """The plain SAC actor: an MLP giving a tanh-Gaussian."""
+def gaussian_agent(obs_size: int, action_size: int, hidden: tuple[int, ...],
+                   layer_norm: bool = False) -> Agent:
+    """The plain SAC actor: an MLP giving a tanh-Gaussian (``layer_norm``: after every hidden
+    layer)."""
     sizes = (obs_size, *hidden, 2 * action_size)
-    return Agent(init=lambda key: mlp_init(key, sizes),
+    return Agent(init=lambda key: mlp_init(key, sizes, layer_norm),
                  sample=lambda p, obs, key, hyper: sample_action(p, obs, key),
                  act=lambda p, obs, hyper: deterministic_action(p, obs))
 
 
-def critic_init(key: jax.Array, obs_size: int, action_size: int, hidden: tuple[int, ...]) -> Any:
+def critic_init(key: jax.Array, obs_size: int, action_size: int, hidden: tuple[int, ...],
+                layer_norm: bool = False, batch_renorm: bool = False) -> Any:
+    """Twin critics on ``concat(obs, action)`` (``layer_norm`` / ``batch_renorm``: after every
+    hidden layer)."""
     sizes = (obs_size + action_size, *hidden, 1)
-    return jax.vmap(lambda k: mlp_init(k, sizes))(jax.random.split(key))
+    return jax.vmap(lambda k: mlp_init(k, sizes, layer_norm, batch_renorm))(jax.random.split(key))
 
 
 def critic_apply(params: Any, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
@@ -85,63 +108,115 @@ def critic_apply(params: Any, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndar
     return jax.vmap(lambda p: mlp_apply(p, x)[..., 0])(params)
 
 
+def critic_apply_train(params: Any, obs: jnp.ndarray, action: jnp.ndarray) -> tuple[jnp.ndarray, Any]:
+    """Q-values (2, B) of the twin critics in training (batch renormalisation over the batch of
+    B), and the critics with their running statistics moved."""
+    x = jnp.concatenate([obs, action], axis=-1)
+    q, moved = jax.vmap(lambda p: mlp_apply_train(p, x))(params)
+    return q[..., 0], moved
+
+
+def with_obs_stats(params: SACParams, stats: RunningStats) -> SACParams:
+    """``params`` whose actor (an MLP: ``gaussian_agent``), critics and target critics normalise
+    their observation input with ``stats`` (``lt_sac.nn``'s ``input_norm``)."""
+    twins = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), stats)
+    return params._replace(actor=with_input_norm(params.actor, stats),
+                           critic=with_input_norm(params.critic, twins),
+                           target_critic=with_input_norm(params.target_critic, twins))
+
+
 def sac_init(key: jax.Array, agent: Agent, obs_size: int, action_size: int,
-             hidden: tuple[int, ...], hyper: Hyper) -> tuple[SACParams, SACOptState]:
+             hidden: tuple[int, ...], hyper: Hyper, critic_layer_norm: bool = False,
+             obs_stats: Optional[RunningStats] = None,
+             critic_batch_renorm: bool = False) -> tuple[SACParams, SACOptState]:
+    """Fresh parameters and Adam states; ``obs_stats``: the networks normalise their
+    observations with them (``with_obs_stats``); ``critic_batch_renorm``: CrossQ's critics."""
     k_actor, k_critic = jax.random.split(key)
     actor = agent.init(k_actor)
-    critic = critic_init(k_critic, obs_size, action_size, hidden)
+    critic = critic_init(k_critic, obs_size, action_size, hidden, critic_layer_norm,
+                         critic_batch_renorm)
     log_alpha = jnp.log(jnp.asarray(hyper.init_alpha, jnp.float32))
     params = SACParams(actor, critic, critic, log_alpha)
     if agent.init_params is not None:
         params = agent.init_params(params)
-        actor, critic = params.actor, params.critic
-    return params, SACOptState(adam_init(actor), adam_init(critic), adam_init(log_alpha))
+    if obs_stats is not None:
+        params = with_obs_stats(params, obs_stats)
+    return params, SACOptState(adam_init(params.actor), adam_init(params.critic),
+                               adam_init(log_alpha))
 
 
 def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array, hyper: Hyper,
-               agent: Agent, target_entropy: float, max_grad_norm: Optional[float] = None):
-    """One gradient step of critics, actor and temperature, then the target update.
+               agent: Agent, target_entropy: float, max_grad_norm: Optional[float] = None,
+               update_actor: bool | jnp.ndarray = True, crossq: bool = False):
+    """One gradient step of critics, actor and temperature (the last two when ``update_actor``),
+    then the target update (CrossQ with ``crossq``: no target critics).
 
     ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs``, ``terminated``, ``truncated``
-    with leading axis B. Returns new params, optimiser state and a dict of scalar diagnostics."""
+    (and optionally ``steps``) with leading axis B. Returns new params, optimiser state and a dict
+    of scalar diagnostics."""
     k_next, k_actor = jax.random.split(key)
     alpha = jnp.exp(params.log_alpha)
 
     next_action, next_logp = agent.sample(params.actor, batch["next_obs"], k_next, hyper)
-    next_q = jnp.min(critic_apply(params.target_critic, batch["next_obs"], next_action), axis=0)
-    target = batch["reward"] + hyper.gamma * (1.0 - batch["terminated"]) * (next_q - alpha * next_logp)
-    target = jax.lax.stop_gradient(target)
+    discount = hyper.gamma ** batch["steps"] if "steps" in batch else hyper.gamma
+
+    def soft_target(next_q):
+        v = jnp.min(next_q, axis=0) - alpha * next_logp
+        return jax.lax.stop_gradient(batch["reward"] + discount * (1.0 - batch["terminated"]) * v)
+
+    if not crossq:
+        target = soft_target(critic_apply(params.target_critic, batch["next_obs"], next_action))
     keep = 1.0 - batch["truncated"]
 
     def critic_loss(c):
-        q = critic_apply(c, batch["obs"], batch["action"])
-        err = jnp.sum(jnp.square(q - target[None]), axis=0)
-        return jnp.sum(keep * err) / jnp.maximum(jnp.sum(keep), 1.0), jnp.mean(q)
+        if crossq:
+            both, moved = critic_apply_train(c, jnp.concatenate([batch["obs"], batch["next_obs"]]),
+                                             jnp.concatenate([batch["action"], next_action]))
+            q, y = both[:, :keep.shape[0]], soft_target(both[:, keep.shape[0]:])
+        else:
+            q, y, moved = critic_apply(c, batch["obs"], batch["action"]), target, None
+        err = jnp.sum(jnp.square(q - y[None]), axis=0)
+        return jnp.sum(keep * err) / jnp.maximum(jnp.sum(keep), 1.0), (jnp.mean(q), moved)
 
-    (c_loss, q_mean), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(params.critic)
+    (c_loss, (q_mean, moved)), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(params.critic)
     if agent.critic_trainable is not None:
         c_grads = jax.tree_util.tree_map(lambda g, m: g * m, c_grads, agent.critic_trainable)
     critic, critic_opt = adam_update(c_grads, opt.critic, params.critic, hyper.lr,
                                      max_grad_norm=max_grad_norm)
+    if crossq:  # the stepped weights with the statistics the joint batch moved
+        critic = [{**layer, "norm": m["norm"]} if "norm" in m else layer
+                  for layer, m in zip(critic, moved)]
 
     def actor_loss(a):
         action, logp = agent.sample(a, batch["obs"], k_actor, hyper)
         q = jnp.min(critic_apply(critic, batch["obs"], action), axis=0)
         return jnp.mean(alpha * logp - q), logp
 
-    (a_loss, logp), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(params.actor)
-    if agent.trainable is not None:
-        a_grads = jax.tree_util.tree_map(lambda g, m: g * m, a_grads, agent.trainable)
-    actor, actor_opt = adam_update(a_grads, opt.actor, params.actor, hyper.lr,
-                                   max_grad_norm=max_grad_norm)
+    def actor_step(operand):
+        actor, actor_opt, log_alpha, alpha_opt = operand
+        (a_loss, logp), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(actor)
+        if agent.trainable is not None:
+            a_grads = jax.tree_util.tree_map(lambda g, m: g * m, a_grads, agent.trainable)
+        actor, actor_opt = adam_update(a_grads, actor_opt, actor, hyper.lr,
+                                       max_grad_norm=max_grad_norm)
+        entropy_gap = jax.lax.stop_gradient(jnp.mean(logp) + target_entropy)
+        alpha_loss, alpha_grad = jax.value_and_grad(lambda la: -la * entropy_gap)(log_alpha)
+        log_alpha, alpha_opt = adam_update(alpha_grad, alpha_opt, log_alpha, hyper.lr)
+        return (actor, actor_opt, log_alpha, alpha_opt), (a_loss, alpha_loss, -jnp.mean(logp))
 
-    entropy_gap = jax.lax.stop_gradient(jnp.mean(logp) + target_entropy)
-    alpha_loss, alpha_grad = jax.value_and_grad(lambda la: -la * entropy_gap)(params.log_alpha)
-    log_alpha, alpha_opt = adam_update(alpha_grad, opt.alpha, params.log_alpha, hyper.lr)
+    def actor_skip(operand):
+        return operand, (jnp.float32(jnp.nan),) * 3
 
-    target_critic = jax.tree_util.tree_map(lambda t, c: hyper.tau * c + (1 - hyper.tau) * t,
-                                           params.target_critic, critic)
+    operand = (params.actor, opt.actor, params.log_alpha, opt.alpha)
+    if update_actor is True:
+        out = actor_step(operand)
+    else:
+        out = jax.lax.cond(update_actor, actor_step, actor_skip, operand)
+    (actor, actor_opt, log_alpha, alpha_opt), (a_loss, alpha_loss, entropy) = out
+
+    target_critic = critic if crossq else jax.tree_util.tree_map(
+        lambda t, c: hyper.tau * c + (1 - hyper.tau) * t, params.target_critic, critic)
     diagnostics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": alpha_loss,
-                   "alpha": alpha, "q": q_mean, "entropy": -jnp.mean(logp)}
+                   "alpha": alpha, "q": q_mean, "entropy": entropy}
     return (SACParams(actor, critic, target_critic, log_alpha),
             SACOptState(actor_opt, critic_opt, alpha_opt), diagnostics)

@@ -7,28 +7,49 @@ transitions, and takes ``updates_per_iteration`` gradient updates. The carry is 
 ``TrainState``. ``make_trainer`` exposes ``init`` and ``chunk`` separately, so the CLI can run the
 compiled chunks from a host loop that only reports, evaluates and checkpoints.
 
+Learner options of the config (README, "Recipe"): ``layer_norm`` (carried by the networks'
+parameters, ``lt_sac.nn``); ``obs_norm``: running statistics of the observations
+(``lt_sac.normalize``) in ``TrainState.obs_stats``, updated with every batch of observations
+before it is acted on (the prefill's included) and written, each time, into the actor, critics and
+target critics as their first layer's ``input_norm``, so that every network normalises its raw
+input itself: the buffer holds raw observations, each update replays them with the current
+statistics (the target critics' copy follows through the Polyak average, equal up to rounding),
+and the evaluation (``agent.act`` on ``params.actor``) uses the statistics as they were last
+written, never updating them; ``n_step`` returns sampled by ``lt_sac.nstep``;
+``crossq``: CrossQ's critics and targets (``lt_sac.sac``); ``actor_every``: the actor and
+temperature step on every k-th update of a chunk (its position in
+the chunk is not batched under ``vmap``, so ``lax.cond`` stays a branch and the skipped steps cost
+nothing).
+
 Any brax ``Env`` with a flat observation trains: ``terminated = done * (1 - truncation)`` uses
 ``info["truncation"]`` when the env has it; outcome counts use ``info["outcome"]`` when present
 (``envs.OUTCOMES`` codes).
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
+import envs
+from envs.config import OUTCOMES
 from lt_sac.config import TrainConfig
-from lt_sac.fusion import TRANSFER_ALGOS, check_compatible, load_pretrained, transfer_agent
+from lt_sac.fusion import TRANSFER_ALGOS, Pretrained, check_compatible, transfer_agent
+from lt_sac.normalize import RunningStats, init_stats, update_stats
+from lt_sac.nstep import nstep_sample
+from lt_sac.runfolder import load_pretrained, with_source
 from lt_sac.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
-from lt_sac.sac import Agent, Hyper, SACOptState, SACParams, gaussian_agent, sac_init, sac_update
+from lt_sac.sac import (Agent, Hyper, SACOptState, SACParams, gaussian_agent, sac_init, sac_update,
+                        with_obs_stats)
 
-OUTCOME_NAMES = ("success", "collision_static", "collision_moving", "timeout", "stagnation")
-"""Outcome codes 1..5 of ``envs.OUTCOMES``, counted per chunk."""
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy")
 MEAN_KEYS = LOSS_KEYS + ("fusion_w_mean", "fusion_w_std")
 """Chunk metrics averaged over iterations (the others are summed)."""
+ACTOR_KEYS = ("actor_loss", "alpha_loss", "entropy")
+"""Diagnostics of the actor step: NaN on updates that skip it (``actor_every``), averaged over
+the updates that took it."""
 
 
 class TrainState(NamedTuple):
@@ -41,6 +62,15 @@ class TrainState(NamedTuple):
     buffer: ReplayBuffer
     key: jax.Array
     iteration: jnp.ndarray  # () int32, learning iterations done (prefill excluded)
+    obs_stats: Optional[RunningStats] = None  # running observation statistics (obs_norm); the
+    # networks hold copies as their first layer's ``input_norm`` (``sac.with_obs_stats``)
+
+
+def policy_params(state: TrainState) -> Any:
+    """What the deterministic policy (``Trainer.act``) acts with: the actor's parameters, which
+    carry the observation statistics of an ``obs_norm`` run (their first layer's ``input_norm``)
+    as they were last written. Batched states give batched parameters."""
+    return state.params.actor
 
 
 class Trainer(NamedTuple):
@@ -49,6 +79,10 @@ class Trainer(NamedTuple):
     agent: Agent
     init: Callable[[jax.Array, Hyper], TrainState]
     chunk: Callable[[TrainState, Hyper], tuple[TrainState, dict]]
+    act: Callable[[Any, jnp.ndarray, Hyper], jnp.ndarray]
+    """``act(policy_params(state), obs, hyper)``: the deterministic action (..., A) on raw
+    observations (..., obs_size), as evaluation, recording and export apply it (the agent's
+    ``act``; every normalisation is carried by the parameters, only read)."""
 
 
 def _transition(state: State, action, next_state: State) -> dict:
@@ -64,7 +98,7 @@ def _episode_stats(next_state: State, returns: jnp.ndarray) -> dict:
     stats = {"episodes": jnp.sum(done), "return_sum": jnp.sum(done * returns)}
     if "outcome" in next_state.info:
         outcome = next_state.info["outcome"]
-        for code, name in enumerate(OUTCOME_NAMES, start=1):
+        for code, name in enumerate(OUTCOMES[1:], start=1):  # 0, "running", never ends one
             stats[name] = jnp.sum(done * (outcome == code))
     return stats
 
@@ -79,26 +113,43 @@ def learning_rate(lr: jnp.ndarray, lr_end: float, iteration: jnp.ndarray,
     return lr * (1.0 - (1.0 - lr_end) * frac)
 
 
-def make_trainer(config: TrainConfig, env: Optional[Env] = None,
-                 agent: Optional[Agent] = None) -> Trainer:
+def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional[Agent] = None,
+                 pretrained: Optional[Pretrained] = None) -> Trainer:
     """A ``Trainer`` for ``config``; ``env`` defaults to ``envs.make(config.scenario, ...)`` and
-    ``agent`` to the plain SAC actor."""
+    ``agent`` to the plain SAC actor, or for a transfer algorithm to its agent on ``pretrained``
+    (default: loaded from ``config.pretrained``)."""
+    if config.algo in TRANSFER_ALGOS and not config.source_env:
+        config = with_source(config)
     if env is None:
-        import envs
-
         env = envs.make(config.scenario, **config.env_options())
     obs_size, action_size = int(env.observation_size), int(env.action_size)
     hidden = tuple(config.hidden)
     if agent is None and config.algo in TRANSFER_ALGOS:
-        pre = load_pretrained(config.pretrained, config.pretrained_run)
+        pre = pretrained or load_pretrained(config.pretrained, config.pretrained_run)
         options = config.env_options()
         check_compatible(pre, obs_size, action_size, options, config.algo)
         agent = transfer_agent(config.algo, pre, obs_size, action_size, hidden, config.frozen_layers,
                                options)
-    agent = agent or gaussian_agent(obs_size, action_size, hidden)
+    if config.obs_norm and agent is not None:
+        raise ValueError("obs_norm writes the statistics into the plain SAC actor's first layer: "
+                         "it cannot be combined with a custom agent")
+    agent = agent or gaussian_agent(obs_size, action_size, hidden, config.actor_layer_norm)
     target_entropy = -float(action_size)
     n = config.num_envs
     step_envs = jax.vmap(env.step)
+
+    def observed(state: TrainState) -> TrainState:
+        """``state`` with its statistics (and its networks' copies) updated by the envs'
+        observations, before they are acted on."""
+        if state.obs_stats is None:
+            return state
+        stats = update_stats(state.obs_stats, state.env_state.obs)
+        return state._replace(obs_stats=stats, params=with_obs_stats(state.params, stats))
+
+    def sample_batch(state: TrainState, key: jax.Array, hyper: Hyper) -> dict:
+        if config.n_step == 1:
+            return replay_sample(state.buffer, key, config.batch_size)
+        return nstep_sample(state.buffer, key, config.batch_size, config.n_step, n, hyper.gamma)
 
     def env_step(state: TrainState, action) -> tuple[TrainState, dict, dict]:
         next_env = step_envs(state.env_state, action)
@@ -111,24 +162,33 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
 
     def init(key: jax.Array, hyper: Hyper) -> TrainState:
         k_sac, k_env, k_prefill, key = jax.random.split(key, 4)
-        params, opt = sac_init(k_sac, agent, obs_size, action_size, hidden, hyper)
+        stats = init_stats(obs_size) if config.obs_norm else None
+        params, opt = sac_init(k_sac, agent, obs_size, action_size, hidden, hyper,
+                               config.critic_layer_norm, stats, config.crossq)
         env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
         example = _transition(jax.tree_util.tree_map(lambda x: x[0], env_state),
                               jnp.zeros(action_size), jax.tree_util.tree_map(lambda x: x[0], env_state))
         state = TrainState(params, opt, env_state, jnp.zeros(n), replay_init(example, config.buffer_size),
-                           key, jnp.zeros((), jnp.int32))
+                           key, jnp.zeros((), jnp.int32), stats)
 
         def prefill(state, k):
             action = jax.random.uniform(k, (n, action_size), minval=-1.0, maxval=1.0)
-            return env_step(state, action)[0], None
+            return env_step(observed(state), action)[0], None
 
         keys = jax.random.split(k_prefill, config.prefill_iterations)
         return jax.lax.scan(prefill, state, keys)[0]
 
-    def iteration(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
+    u_per_it, delay = config.updates_per_iteration, config.actor_every
+
+    def mean(key: str, v: jnp.ndarray) -> jnp.ndarray:
+        return jnp.nanmean(v) if delay > 1 and key in ACTOR_KEYS else jnp.mean(v)
+
+    def iteration(state: TrainState, i: jnp.ndarray, hyper: Hyper) -> tuple[TrainState, dict]:
+        """Iteration ``i`` (0-based, unbatched) of a chunk."""
         key, k_act, k_upd = jax.random.split(state.key, 3)
         update_hyper = hyper._replace(lr=learning_rate(hyper.lr, config.lr_end, state.iteration,
                                                        config.learning_iterations))
+        state = observed(state)
         obs = state.env_state.obs
         action, _ = agent.sample(state.params.actor, obs, k_act, hyper)
         state, _, stats = env_step(state._replace(key=key), action)
@@ -136,26 +196,29 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None,
             w = agent.weights(state.params.actor, obs, hyper)
             stats.update(fusion_w_mean=jnp.mean(w), fusion_w_std=jnp.std(w))
 
-        def update(carry, k):
+        def update(carry, xs):
             params, opt = carry
+            k, u = xs
             k_batch, k_loss = jax.random.split(k)
-            batch = replay_sample(state.buffer, k_batch, config.batch_size)
+            batch = sample_batch(state, k_batch, update_hyper)
+            update_actor = True if delay == 1 else (i * u_per_it + u) % delay == 0
             params, opt, diag = sac_update(params, opt, batch, k_loss, update_hyper, agent,
-                                           target_entropy, config.max_grad_norm)
+                                           target_entropy, config.max_grad_norm, update_actor,
+                                           config.crossq)
             return (params, opt), diag
 
         (params, opt), diag = jax.lax.scan(update, (state.params, state.opt),
-                                           jax.random.split(k_upd, config.updates_per_iteration))
-        stats.update({k: jnp.mean(v) for k, v in diag.items()})
+                                           (jax.random.split(k_upd, u_per_it), jnp.arange(u_per_it)))
+        stats.update({k: mean(k, v) for k, v in diag.items()})
         return state._replace(params=params, opt=opt, iteration=state.iteration + 1), stats
 
     def chunk(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
-        state, stats = jax.lax.scan(lambda s, _: iteration(s, hyper), state, None,
-                                    config.chunk_iterations)
-        out = {k: (jnp.mean(v) if k in MEAN_KEYS else jnp.sum(v)) for k, v in stats.items()}
+        state, stats = jax.lax.scan(lambda s, i: iteration(s, i, hyper), state,
+                                    jnp.arange(config.chunk_iterations))
+        out = {k: (mean(k, v) if k in MEAN_KEYS else jnp.sum(v)) for k, v in stats.items()}
         return state, out
 
-    return Trainer(config, env, agent, init, chunk)
+    return Trainer(config, env, agent, init, chunk, agent.act)
 
 
 def make_train(config: TrainConfig, env: Optional[Env] = None,

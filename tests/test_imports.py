@@ -105,8 +105,9 @@ def test_imports_inside_functions_say_why_they_are_lazy():
                 continue
             for inner in ast.walk(node):
                 if isinstance(inner, (ast.Import, ast.ImportFrom)):
-                    around = " ".join(lines[max(inner.lineno - 3, 0):inner.lineno]).lower()
-                    if "lazy" not in around:
+                    # a comment saying why, on the line or above it within the function
+                    said = [line for line in lines[node.lineno - 1:inner.lineno] if "#" in line]
+                    if not any("lazy" in line.lower() for line in said):
                         unexplained.append(f"{path.relative_to(REPO)}:{inner.lineno}")
     assert not unexplained, "imports inside functions without a 'lazy: why' comment: " + \
         ", ".join(sorted(set(unexplained)))

@@ -420,3 +420,13 @@ def test_no_return_beams_are_marked_by_intensity(recorded):
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert "0 = no return" in meta["lt_sac"]["scan_intensities"]
     assert float(meta["lt_sac"]["range_max"]) == 3.5
+
+
+def test_training_lines_read_back_from_strict_json_record(tmp_path):
+    """A resumed run records lines read back from metrics.jsonl, where NaN is null."""
+    lines = [{"chunk": 0, "env_steps": 100, "wall_time": 1.0, "eval_path_length": [None, 2.5],
+              "alpha": None}]
+    path = recording.write_training(lines, tmp_path / "t.mcap")
+    tr = recording.read(path)["/training"]
+    assert np.isnan(tr["eval_path_length"][0, 0]) and tr["eval_path_length"][0, 1] == 2.5
+    assert np.isnan(tr["alpha"][0])

@@ -250,3 +250,54 @@ def test_nonterminal_target_bootstraps_with_the_soft_value(sac_setup):
     terminal = dict(batch, terminated=jnp.ones(16))
     _, _, diag_t = update(params, opt, terminal, key)
     assert abs(float(diag_t["critic_loss"]) - float(diag["critic_loss"])) > 1e-3
+
+
+def test_nstep_target_discounts_the_bootstrap_by_gamma_to_the_steps(sac_setup):
+    """A batch with ``steps``: y = r + gamma^steps (min Q'(s', a') - alpha log pi(a'|s'))."""
+    params, opt, update, hyper, agent = sac_setup
+    steps = jnp.asarray(np.tile([1.0, 2.0, 3.0, 0.0], 4))
+    batch = dict(_batch(jax.random.PRNGKey(10), 16, np.zeros(16), np.zeros(16)), steps=steps)
+    key = jax.random.PRNGKey(11)
+    _, _, diag = update(params, opt, batch, key)
+    k_next, _ = jax.random.split(key)
+    a_next, logp_next = jax.jit(agent.sample)(params.actor, batch["next_obs"], k_next, hyper)
+    q_next = np.min(np.asarray(q_of(params.target_critic, batch["next_obs"], a_next)), axis=0)
+    alpha = float(np.exp(params.log_alpha))
+    y = np.asarray(batch["reward"]) + 0.9 ** np.asarray(steps) * (q_next - alpha * np.asarray(logp_next))
+    q = np.asarray(q_of(params.critic, batch["obs"], batch["action"]))
+    assert float(diag["critic_loss"]) == pytest.approx(np.mean(np.sum((q - y[None]) ** 2, axis=0)),
+                                                       rel=1e-5)
+    # steps = 1 everywhere is the one-step update.
+    ones = dict(batch, steps=jnp.ones(16))
+    plain = {k: v for k, v in batch.items() if k != "steps"}
+    np.testing.assert_allclose(update(params, opt, ones, key)[2]["critic_loss"],
+                               update(params, opt, plain, key)[2]["critic_loss"], rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def gated_update(sac_setup):
+    _, _, _, hyper, agent = sac_setup
+    return jax.jit(lambda p, o, b, k, flag: sac_update(p, o, b, k, hyper, agent, -float(ACT),
+                                                       update_actor=flag),
+                   compiler_options=FAST_COMPILE)
+
+
+def test_skipped_actor_step_leaves_actor_and_temperature_exactly(sac_setup, gated_update):
+    params, opt, update, _, _ = sac_setup
+    batch = _batch(jax.random.PRNGKey(12), 16, np.zeros(16), np.zeros(16))
+    key = jax.random.PRNGKey(13)
+    new, new_opt, diag = gated_update(params, opt, batch, key, jnp.bool_(False))
+    for before, after in ((params.actor, new.actor), (opt.actor, new_opt.actor),
+                          (params.log_alpha, new.log_alpha), (opt.alpha, new_opt.alpha)):
+        for a, b in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after)):
+            np.testing.assert_array_equal(a, b)
+    assert int(new_opt.critic.step) == 1 and int(new_opt.actor.step) == 0
+    assert not np.array_equal(new.critic[0]["w"], params.critic[0]["w"])
+    assert not np.array_equal(new.target_critic[0]["w"], params.target_critic[0]["w"])
+    assert all(np.isnan(float(diag[k])) for k in ("actor_loss", "alpha_loss", "entropy"))
+    assert np.isfinite(float(diag["critic_loss"]))
+    # Taken, the gated step is the ungated update.
+    taken = gated_update(params, opt, batch, key, jnp.bool_(True))
+    plain = update(params, opt, batch, key)
+    for a, b in zip(jax.tree_util.tree_leaves(taken[:2]), jax.tree_util.tree_leaves(plain[:2])):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)

@@ -271,7 +271,9 @@ class TrainingRecorder(_McapFile):
         for k, v in line.items():
             if k == "timestamp":
                 continue
-            arr = np.asarray(v)
+            # null is how metrics.jsonl (strict JSON) stores NaN: lines read back from it have None
+            arr = np.asarray([np.nan if x is None else x for x in v] if isinstance(v, list)
+                             else (np.nan if v is None else v))
             if not (arr.dtype == bool or np.issubdtype(arr.dtype, np.number)) or arr.ndim > 1:
                 raise ValueError(f"training metric {k!r} = {v!r} must be a number or a list of numbers")
             msg[k] = json_number(arr) if arr.ndim == 0 else [json_number(x) for x in arr]

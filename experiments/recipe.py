@@ -1,0 +1,174 @@
+"""The many-env off-policy recipe, ingredient by ingredient: which of the published ingredients
+pay on a 2-core CPU with 45-d LiDAR observations (issue 13). From scratch (plain SAC, raw scan) on
+(a), (c) and (f), 5 seeds vmapped per cell, one cell at a time, an evaluation (100 trials per seed)
+after every chunk:
+
+- ``fast``: the ``fast`` preset as the experiments recorded it (``fast-v1``), the baseline;
+- each ingredient alone on top of it: layer normalisation after every hidden layer of actor and
+  critics (``layer_norm``, BRO / SimBa), running observation normalisation (``obs_norm``, SimBa /
+  FastTD3), 3-step returns (``n_step``, FastTD3), the actor and temperature stepped on every second
+  critic update (``actor_every``, TD3), 64 envs per iteration (update-to-data 1/64 instead of 1/16,
+  the "many envs, few updates" lever), CrossQ (``crossq``: batch renormalisation in the critics,
+  a joint batch, no target critics), and the reward of ``experiments.best`` (``potential``
+  progress, collision -10);
+- ``best``: the combination that won (``RECIPE`` below, also the ``recipe`` preset of
+  ``lt_sac.config``), and on top of it, one at a time, what it does not need: layer normalisation,
+  ``experiments.best``'s schedule (gamma 0.995, learning rate decayed to 5%), observation
+  normalisation.
+
+Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
+evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
+seed), the strict minimum (the lowest single evaluation of that minute, any seed) and how many seeds
+stayed >= 0.9 throughout it, the training wall-clock, env steps and updates at the first evaluation
+>= 0.9 and >= 0.95 (mean over the seeds that got there, and how many did; training seconds,
+compile excluded), the seconds before the first chunk (the chunk's compile, concurrent with the
+init's compile and the prefill), the totals, and the 1-min load average before and after the cell: other work on the CPUs slows
+every wall-clock figure, so compare cells of one run, and read ratios. Intervals are 95% Student-t
+over seeds.
+
+    python -m experiments.recipe [--quick]   # full: 36 cells, ~1.5 h on 2 cores, one at a time
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from experiments.common import (FULL, Budget, Cell, cell, evaluate_rows, parser, setup,
+                                train_cells, write_table, write_timing)
+from lt_sac.runfolder import SUMMARY, is_finished, read_json, read_metrics
+from lt_sac.scoring import mean_ci95
+
+NAME = "recipe"
+TITLE = "The recipe, ingredient by ingredient (sac from scratch, seeds vmapped per cell)"
+ARENAS = ("a", "c", "f")
+STEPS = {"a": 40_000, "c": 160_000, "f": 160_000}
+"""Env steps per cell of the full budget (a few minutes of a 5-seed cell on 2 busy cores)."""
+HOLD_S = 60.0
+THRESHOLDS = (0.9, 0.95)
+REWARD = (("reward", "potential"), ("collision_reward", -10.0))
+MANY_ENVS = (("num_envs", 64), ("buffer_size", 102_400), ("learning_starts", 2_048))
+SCHEDULE = (("gamma", 0.995), ("lr_end", 0.05))
+"""``experiments.best``'s longer horizon and decayed learning rate."""
+RECIPE = (("n_step", 3),)
+"""The winning combination's learner options (with ``REWARD``'s env options): the ``recipe``
+preset of ``lt_sac.config``."""
+VARIANTS = {
+    # name: (label, TrainConfig fields, env options)
+    "fast": ("fast-v1 (baseline)", (), ()),
+    "layernorm": ("+ LayerNorm, actor and critics", (("layer_norm", "both"),), ()),
+    "obsnorm": ("+ observation normalisation", (("obs_norm", True),), ()),
+    "nstep3": ("+ 3-step returns", (("n_step", 3),), ()),
+    "delay2": ("+ actor every 2nd update", (("actor_every", 2),), ()),
+    "envs64": ("+ 64 envs (UTD 1/64)", MANY_ENVS, ()),
+    "crossq": ("+ CrossQ (batch renorm, no target critics)", (("crossq", True),), ()),
+    "reward": ("+ potential reward, collision -10", (), REWARD),
+    "best": ("best: 3-step returns + potential reward, collision -10", RECIPE, REWARD),
+    # what the best does not need: each measured on top of it
+    "best-layernorm": ("best + LayerNorm, actor and critics", RECIPE + (("layer_norm", "both"),),
+                       REWARD),
+    "best-schedule": ("best + gamma 0.995, lr to 5%", RECIPE + SCHEDULE, REWARD),
+    "best-obsnorm": ("best + observation normalisation", RECIPE + (("obs_norm", True),), REWARD),
+}
+QUICK_VARIANTS = ("fast", "delay2", "best")
+"""The quick budget (CI) checks that the table is produced, on (a) with three variants."""
+COLUMNS = (("scenario", "arena", 0), ("label", "learner", 0), ("seeds", "seeds", 0),
+           ("S", "S (final)", 2),
+           ("pooled", "S pooled, last minute", 3), ("pooled_min", "lowest seed, pooled", 3),
+           ("strict_min", "lowest eval, last minute", 2), ("held", "seeds >= 0.9 all minute", 0),
+           ("t90", "s to 0.9", 0), ("reached90", "seeds at 0.9", 0),
+           ("steps90", "env steps to 0.9", 0), ("updates90", "updates to 0.9", 0),
+           ("t95", "s to 0.95", 0), ("reached95", "seeds at 0.95", 0),
+           ("wall_s", "train s", 0), ("start_s", "start s", 0), ("env_steps", "env steps", 0),
+           ("updates", "updates", 0), ("load", "load before-after", 0))
+
+
+def cells(budget: Budget) -> list[Cell]:
+    """Every variant on every arena of ``ARENAS`` (the quick budget: ``QUICK_VARIANTS`` on (a))."""
+    arenas = [s for s in ARENAS if s in budget.scenarios]
+    names = VARIANTS if budget == FULL else QUICK_VARIANTS
+    chunk = dict(budget.overrides).get("chunk_iterations", 500)
+    out = []
+    for s in arenas:
+        for name in names:
+            label, config, env = VARIANTS[name]
+            config = dict(config, eval_every=1)
+            if budget == FULL:
+                config["total_steps"] = STEPS[s]
+            if config.get("actor_every", 1) > 1 and chunk % config["actor_every"]:
+                config["chunk_iterations"] = chunk + config["actor_every"] - chunk % config["actor_every"]
+            out.append(cell(s, "sac", name, env=env, config=tuple(sorted(config.items())), label=label))
+    return out
+
+
+def first_reaching(evals: list[dict], success: np.ndarray, threshold: float) -> list[Optional[dict]]:
+    """Per seed, the first evaluation (a metrics line) with success >= ``threshold``, or None."""
+    out = []
+    for s in range(success.shape[1]):
+        hit = np.nonzero(success[:, s] >= threshold)[0]
+        out.append(evals[hit[0]] if len(hit) else None)
+    return out
+
+
+def annotate(rows: list[dict[str, Any]], runs: Path, loads: dict[str, list]) -> None:
+    """Add the recipe's columns (module docstring) to every row, from the cell's metrics."""
+    for row in rows:
+        run_dir = runs / row["cell"]
+        lines = read_metrics(run_dir)
+        summary = read_json(run_dir / SUMMARY)
+        evals = [x for x in lines if "eval_success" in x]
+        end = lines[-1]["wall_time"]
+        final = dict(lines[-1], wall_time=end, eval_success=summary["eval_success"])
+        evals.append(final)
+        success = np.array([x["eval_success"] for x in evals], float)  # (evaluations, seeds)
+        last = success[[x["wall_time"] >= end - HOLD_S for x in evals]]
+        per_seed = last.mean(axis=0)
+        row["pooled"], row["pooled_ci95"] = mean_ci95(per_seed)
+        row["pooled_min"] = float(per_seed.min())
+        row["strict_min"] = float(last.min())
+        row["held"] = int((last >= 0.9).all(axis=0).sum())
+        row["hold_evaluations"] = len(last)
+        for threshold in THRESHOLDS:
+            tag = str(round(threshold * 100))
+            hits = [x for x in first_reaching(evals, success, threshold) if x is not None]
+            row[f"reached{tag}"] = len(hits)
+            for key, field in (("t", "wall_time"), ("steps", "env_steps"), ("updates", "updates")):
+                row[f"{key}{tag}"], row[f"{key}{tag}_ci95"] = mean_ci95([x[field] for x in hits])
+        row["wall_s"], row["env_steps"], row["updates"] = end, lines[-1]["env_steps"], lines[-1]["updates"]
+        compiles = summary.get("compile_s", {})  # chunk compile and init + prefill run together
+        row["start_s"] = max((compiles.get(k, 0.0) for k in ("chunk", "alongside")), default=0.0)
+        load = loads.get(row["cell"])
+        row["load"] = f"{load[0]:.1f}-{load[1]:.1f}" if load else "n/a"
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = parser(TITLE).parse_args(argv)
+    budget, out, runs = setup(args)
+    t0 = time.time()
+    grid = cells(budget)
+    load_path = out / f"{NAME}_load.json"
+    loads = json.loads(load_path.read_text()) if load_path.is_file() else {}
+    trained = 0
+    for c in grid:  # one at a time, each with the load average it ran under
+        if is_finished(runs / c.name):
+            continue
+        before = os.getloadavg()[0]
+        train_cells([c], budget, runs)
+        loads[c.name] = [before, os.getloadavg()[0]]
+        load_path.write_text(json.dumps(loads, indent=2) + "\n")
+        trained += 1
+    rows = evaluate_rows(grid, budget, runs, args.jobs)
+    annotate(rows, runs, loads)
+    write_table(rows, COLUMNS, out / NAME, TITLE)
+    write_timing(out, NAME, time.time() - t0, replace=trained > 0)
+    print(f"{NAME}: {out / NAME}.md ({time.time() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

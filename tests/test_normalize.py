@@ -1,0 +1,174 @@
+"""Running observation statistics: Chan's parallel update against float64 NumPy over all the data,
+the normalisation against the NumPy formula a robot-side controller uses, and in the trainer: the
+statistics fold in exactly the observations acted on, every network carries them (so the actor
+acts on raw observations wherever it is applied, the statistics as they are), training with them
+is invariant to shifted observations, and checkpoints hold them."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+from lt_sac.checkpoint import load_checkpoint, save_checkpoint
+from lt_sac.config import make_config
+from lt_sac.normalize import CLIP, VAR_EPS, RunningStats, init_stats, normalize, update_stats
+from lt_sac.policy import deterministic_action
+from lt_sac.trainer import make_trainer, policy_params
+
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+def numpy_normalize(mean, var, obs):
+    """The formula a NumPy-only controller reproduces (float32 throughout)."""
+    mean, var, obs = (np.asarray(x, np.float32) for x in (mean, var, obs))
+    return np.clip((obs - mean) / np.sqrt(var + np.float32(VAR_EPS)), -CLIP, CLIP)
+
+
+@pytest.mark.parametrize("splits", [(1,), (7, 1, 30), (64, 64, 3, 1, 100)])
+def test_batched_updates_give_the_statistics_of_all_the_data(splits):
+    rng = np.random.default_rng(0)
+    data = rng.normal([0.5, -3.0, 10.0], [0.1, 2.0, 0.01], size=(sum(splits), 3))
+    stats, start = init_stats(3), 0
+    for n in splits:
+        stats = update_stats(stats, jnp.asarray(data[start:start + n], jnp.float32))
+        start += n
+    assert float(stats.count) == sum(splits)
+    np.testing.assert_allclose(stats.mean, data.mean(axis=0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(stats.var, data.var(axis=0), rtol=2e-4, atol=1e-7)
+
+
+def test_the_first_batch_replaces_the_empty_statistics():
+    x = jnp.asarray([[1.0, 2.0], [3.0, 6.0]])
+    stats = update_stats(init_stats(2), x)
+    np.testing.assert_allclose(stats.mean, [2.0, 4.0])
+    np.testing.assert_allclose(stats.var, [1.0, 4.0])
+    # Empty statistics normalise as the identity (up to VAR_EPS).
+    np.testing.assert_allclose(normalize(init_stats(2), x), x / np.sqrt(1 + VAR_EPS), rtol=1e-7)
+
+
+def test_normalize_matches_the_numpy_formula_and_clips():
+    rng = np.random.default_rng(1)
+    mean = rng.normal(size=45).astype(np.float32)
+    var = np.abs(rng.normal(size=45)).astype(np.float32) ** 3  # some far below VAR_EPS
+    obs = rng.normal(scale=3.0, size=(256, 45)).astype(np.float32)
+    stats = RunningStats(jnp.asarray(mean), jnp.asarray(var), jnp.float32(1000))
+    got = np.asarray(jax.jit(normalize)(stats, jnp.asarray(obs)))
+    np.testing.assert_allclose(got, numpy_normalize(mean, var, obs), rtol=2e-6, atol=2e-6)
+    assert got.max() == CLIP and got.min() == -CLIP  # the near-constant entries saturate
+
+
+# ------------------------------------------------------------------------------------- trainer
+CONFIG = dict(scenario="a", hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=4096,
+              learning_starts=64, chunk_iterations=20, total_steps=144, obs_norm=True,
+              env=(("episode_pairs", 16),))
+
+
+@pytest.fixture(scope="module")
+def trained():
+    config = make_config(**CONFIG)
+    trainer = make_trainer(config)
+    hyper = config.hyper()
+    state0 = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(0), hyper)
+    state1, _ = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)(state0, hyper)
+    return config, trainer, hyper, state0, state1
+
+
+def test_statistics_are_those_of_every_observation_acted_on(trained):
+    """The buffer holds, raw, the observation of every transition: the statistics after the
+    prefill and after a chunk are those of the buffer's observations (not yet wrapped)."""
+    config, _, _, state0, state1 = trained
+    for state, n in ((state0, config.prefill_iterations * 4),
+                     (state1, (config.prefill_iterations + config.chunk_iterations) * 4)):
+        obs = np.asarray(state.buffer.data["obs"][:n], np.float64)
+        assert int(state.buffer.size) == n and float(state.obs_stats.count) == n
+        np.testing.assert_allclose(state.obs_stats.mean, obs.mean(axis=0), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(state.obs_stats.var, obs.var(axis=0), rtol=1e-3, atol=1e-6)
+    assert not np.allclose(state0.obs_stats.mean, state1.obs_stats.mean)
+
+
+def test_every_network_carries_the_current_statistics(trained):
+    _, _, _, state0, state1 = trained
+    for state in (state0, state1):
+        twins = jax.tree_util.tree_map(lambda x: np.stack([x, x]), state.obs_stats)
+        for net, want in ((state.params.actor, state.obs_stats), (state.params.critic, twins)):
+            for a, b in zip(net[0]["input_norm"], want):
+                np.testing.assert_array_equal(a, b)
+        # The target critics' copy is written with the others, then Polyak-averaged with them by
+        # the iteration's updates: equal up to float32 rounding.
+        for a, b in zip(state.params.target_critic[0]["input_norm"], twins):
+            np.testing.assert_allclose(a, b, rtol=1e-6)
+
+
+def test_the_evaluation_policy_acts_on_raw_observations_with_the_statistics_as_they_are(trained):
+    """``Trainer.act`` on ``policy_params(state)``, as evaluation and recording apply it, is the
+    network on ``normalize(stats, obs)``; acting reads the statistics, never moves them."""
+    _, trainer, hyper, _, state = trained
+    obs = jax.random.uniform(jax.random.PRNGKey(3), (64, state.obs_stats.mean.shape[0]),
+                             minval=-1.0, maxval=1.0)
+    act = jax.jit(trainer.act)
+    got = np.asarray(act(policy_params(state), obs, hyper))
+    bare = [{k: v for k, v in layer.items() if k != "input_norm"} for layer in state.params.actor]
+    want = deterministic_action(bare, normalize(state.obs_stats, obs))
+    np.testing.assert_allclose(got, want, atol=1e-6)  # jitted against eager: rounding only
+    assert not np.allclose(got, deterministic_action(bare, obs), atol=1e-3)
+    np.testing.assert_array_equal(act(policy_params(state), obs, hyper), got)
+
+
+class Point(Env):
+    """A point pushed by the action in the plane, rewarded for staying near the origin; the
+    observation is its position plus ``shift`` (smooth dynamics, no episode end)."""
+
+    def __init__(self, shift: float):
+        self.shift = shift
+
+    def reset(self, rng):
+        x = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
+        z = jnp.zeros(())
+        return State(pipeline_state=x, obs=x + self.shift, reward=z, done=z, metrics={},
+                     info={"truncation": z})
+
+    def step(self, state, action):
+        x = state.pipeline_state + 0.1 * action
+        return state.replace(pipeline_state=x, obs=x + self.shift, reward=-jnp.sum(x * x))
+
+    @property
+    def observation_size(self):
+        return 2
+
+    @property
+    def action_size(self):
+        return 2
+
+    @property
+    def backend(self):
+        return "jax"
+
+
+@pytest.mark.slow
+def test_training_with_obs_norm_is_invariant_to_shifted_observations():
+    """Normalising what the actor acts on and what every update replays makes a run on
+    observations shifted by 5 the same run up to rounding; without it the first layer sees
+    other inputs and the run goes elsewhere."""
+    def final_actor(obs_norm, shift):
+        config = make_config(**{**CONFIG, "obs_norm": obs_norm, "scenario": "a"})
+        trainer = make_trainer(config, Point(shift))
+        hyper = config.hyper()
+        run = jax.jit(lambda k: trainer.chunk(trainer.init(k, hyper), hyper)[0].params.actor,
+                      compiler_options=FAST_COMPILE)
+        return [layer[k] for layer in run(jax.random.PRNGKey(5)) for k in ("w", "b")]
+
+    gap = lambda a, b: max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(a, b))
+    assert gap(final_actor(True, 0.0), final_actor(True, 5.0)) < 1e-4
+    assert gap(final_actor(False, 0.0), final_actor(False, 5.0)) > 1e-2
+
+
+def test_checkpoints_hold_the_statistics(trained, tmp_path):
+    _, _, _, _, state = trained
+    save_checkpoint(tmp_path / "c.npz", state, {"chunk": 1})
+    with np.load(tmp_path / "c.npz") as data:
+        for field in ("mean", "var", "count"):
+            for key in (f".obs_stats.{field}", f".params.actor[0]['input_norm'].{field}"):
+                np.testing.assert_array_equal(data[key], getattr(state.obs_stats, field))
+    loaded, _ = load_checkpoint(tmp_path / "c.npz", state)
+    for a, b in zip(loaded.obs_stats, state.obs_stats):
+        np.testing.assert_array_equal(a, b)

@@ -1,0 +1,339 @@
+"""The learner options of the recipe (README, "Recipe"): layer normalisation carried by the
+networks' parameters, the delayed actor step under vmap, their validation, and how a transfer run
+treats a source trained with layer normalisation and observation statistics."""
+import json
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lt_sac.checkpoint import save_checkpoint
+from lt_sac.config import TrainConfig, make_config
+from lt_sac.nn import LN_EPS, LayerNorm, mlp_apply, mlp_init
+from lt_sac.normalize import normalize
+from lt_sac.runfolder import CHECKPOINT, CONFIG, load_pretrained
+from lt_sac.trainer import make_trainer
+
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+SIZES = (5, 16, 16, 3)
+
+
+def numpy_mlp(params, x, layer_norm):
+    """Float64 reference: Linear -> (LayerNorm) -> ReLU per hidden layer, Linear at the end."""
+    x = np.asarray(x, np.float64)
+    for i, layer in enumerate(params):
+        x = x @ np.asarray(layer["w"], np.float64) + np.asarray(layer["b"], np.float64)
+        if i < len(params) - 1:
+            if layer_norm:
+                x = (x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + LN_EPS)
+            x = np.maximum(x, 0.0)
+    return x
+
+
+def test_layer_norm_marks_the_hidden_layers_and_keeps_the_leaves():
+    key = jax.random.PRNGKey(0)
+    plain, normed = mlp_init(key, SIZES), mlp_init(key, SIZES, layer_norm=True)
+    assert [("norm" in layer) for layer in normed] == [True, True, False]
+    assert isinstance(normed[0]["norm"], LayerNorm)
+    flat = lambda p: jax.tree_util.tree_flatten_with_path(p)[0]
+    assert [jax.tree_util.keystr(k) for k, _ in flat(plain)] == \
+        [jax.tree_util.keystr(k) for k, _ in flat(normed)]  # the same checkpoint key paths
+    for (_, a), (_, b) in zip(flat(plain), flat(normed)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_layer_norm_forward_matches_the_float64_reference():
+    params = mlp_init(jax.random.PRNGKey(1), SIZES, layer_norm=True)
+    x = jax.random.normal(jax.random.PRNGKey(2), (32, 5)) * 3.0
+    np.testing.assert_allclose(mlp_apply(params, x), numpy_mlp(params, x, True), rtol=1e-4, atol=1e-5)
+    plain = [{k: v for k, v in layer.items() if k != "norm"} for layer in params]
+    np.testing.assert_allclose(mlp_apply(plain, x), numpy_mlp(plain, x, False), rtol=1e-4, atol=1e-5)
+    assert not np.allclose(mlp_apply(params, x), mlp_apply(plain, x), atol=1e-2)
+
+
+def test_layer_norm_makes_the_scale_of_a_hidden_layer_irrelevant():
+    """Scaling a normalised layer's weights and bias by c > 0 leaves the output unchanged; without
+    the normalisation it scales what follows."""
+    params = mlp_init(jax.random.PRNGKey(3), SIZES, layer_norm=True)
+    x = jax.random.normal(jax.random.PRNGKey(4), (32, 5))
+    scaled = [dict(layer) for layer in params]
+    scaled[0] = {**params[0], "w": 7.0 * params[0]["w"], "b": 7.0 * params[0]["b"]}
+    np.testing.assert_allclose(mlp_apply(scaled, x), mlp_apply(params, x), rtol=1e-4, atol=1e-5)
+    strip = lambda p: [{k: v for k, v in layer.items() if k != "norm"} for layer in p]
+    assert not np.allclose(mlp_apply(strip(scaled), x), mlp_apply(strip(params), x), atol=1e-2)
+
+
+@pytest.mark.parametrize("layer_norm, actor, critic", [("none", False, False),
+                                                       ("critic", False, True),
+                                                       ("actor", True, False),
+                                                       ("both", True, True)])
+def test_the_config_picks_which_networks_are_normalised(layer_norm, actor, critic):
+    config = make_config(hidden=(8, 8), layer_norm=layer_norm)
+    trainer = make_trainer(config)
+    params = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), config.hyper()).params
+    has = lambda net: ["norm" in layer for layer in net]
+    assert has(params.actor) == [actor, actor, False]
+    assert has(params.critic) == has(params.target_critic) == [critic, critic, False]
+
+
+# -------------------------------------------------------------------------------- validation
+@pytest.mark.parametrize("fields, message", [
+    (dict(layer_norm="all"), "layer_norm = 'all' is unknown"),
+    (dict(n_step=0), "n_step = 0 must be an integer >= 1"),
+    (dict(n_step=3, num_envs=16, buffer_size=1000), "must be a multiple of num_envs"),
+    (dict(n_step=3, num_envs=16, learning_starts=32), "learning_starts >= n_step * num_envs = 48"),
+    (dict(actor_every=0), "actor_every = 0 must be an integer >= 1"),
+    (dict(actor_every=3, chunk_iterations=500), "actor_every = 3 must divide"),
+    (dict(algo="residual", pretrained="src", obs_norm=True), "obs_norm applies to sac and l-sac"),
+    (dict(algo="residual", pretrained="src", layer_norm="both"), "allowed: none, critic"),
+    (dict(algo="ft-sac", pretrained="src", layer_norm="critic"), "allowed: none)"),
+])
+def test_bad_recipe_options_name_the_value_and_what_is_allowed(fields, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        TrainConfig(**fields)
+
+
+def test_good_recipe_options_pass():
+    TrainConfig(n_step=3, num_envs=16, buffer_size=1600, learning_starts=48, actor_every=4,
+                chunk_iterations=2, updates_per_iteration=2, layer_norm="both", obs_norm=True)
+    TrainConfig(algo="t-sac", pretrained="src", layer_norm="critic")
+
+
+# ------------------------------------------------------------------------- the delayed actor
+@pytest.mark.parametrize("per_iteration, every, iterations", [
+    (1, 2, 10), pytest.param(2, 4, 6, marks=pytest.mark.slow), pytest.param(3, 1, 4, marks=pytest.mark.slow)])
+def test_the_actor_steps_on_every_kth_update_under_vmap(per_iteration, every, iterations):
+    config = make_config(hidden=(8,), num_envs=4, batch_size=16, buffer_size=512,
+                         learning_starts=16, chunk_iterations=iterations,
+                         updates_per_iteration=per_iteration, actor_every=every,
+                         total_steps=16 + 4 * iterations, env=(("episode_pairs", 16),))
+    trainer = make_trainer(config)
+    hyper = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), config.hyper())
+    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
+    run = jax.vmap(lambda k, h: trainer.chunk(trainer.init(k, h), h))
+    state, metrics = jax.jit(run, compiler_options=FAST_COMPILE)(keys, hyper)
+    updates = iterations * per_iteration
+    np.testing.assert_array_equal(state.opt.critic.step, [updates, updates])
+    np.testing.assert_array_equal(state.opt.actor.step, [updates // every] * 2)
+    np.testing.assert_array_equal(state.opt.alpha.step, [updates // every] * 2)
+    assert np.isfinite(np.asarray(metrics["actor_loss"])).all()
+    # The gate's predicate is the update's place in the chunk, not batched over the seeds: under
+    # vmap it stays a branch (a batched predicate would become a select running both).
+    assert ("cond" in str(jax.make_jaxpr(run)(keys, hyper))) == (every > 1)
+
+
+# ---------------------------------------------------------------------------------- transfer
+TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
+            learning_starts=64, eval_trials=4, eval_every=0, record_episodes=0,
+            env=(("episode_pairs", 16),))
+
+
+@pytest.fixture(scope="module")
+def normed_source(tmp_path_factory):
+    """A run folder of a sac run with layer norm in both networks and observation statistics,
+    after one chunk (so the statistics are not the prefill's alone)."""
+    run_dir = tmp_path_factory.mktemp("src-normed")
+    config = make_config("fast", total_steps=64 + 80, layer_norm="both", obs_norm=True, **TINY)
+    trainer = make_trainer(config)
+    hyper = jax.tree_util.tree_map(lambda x: x[None], config.hyper())
+    run = jax.jit(jax.vmap(lambda k, h: trainer.chunk(trainer.init(k, h), h)[0]),
+                  compiler_options=FAST_COMPILE)
+    state = jax.device_get(run(jax.random.PRNGKey(0)[None], hyper))
+    save_checkpoint(run_dir / CHECKPOINT, state, {"chunk": 1, "env_steps": 144})
+    (run_dir / CONFIG).write_text(json.dumps({"config": config.to_dict(), "sweep": {},
+                                              "runs": [{"seed": 0}]}))
+    return run_dir, state
+
+
+def _target(algo, source, **kw):
+    return make_config("fast", algo=algo, scenario="b", pretrained=str(source),
+                       total_steps=64 + 80, **{**TINY, **kw})
+
+
+def test_a_loaded_source_carries_its_layer_norm_and_its_statistics(normed_source):
+    run_dir, state = normed_source
+    pre = load_pretrained(run_dir)
+    assert ["norm" in layer for layer in pre.actor] == [True, True, False]
+    assert ["norm" in layer for layer in pre.critic] == [True, True, False]
+    for field in ("mean", "var", "count"):
+        saved = getattr(state.obs_stats, field)[0]
+        np.testing.assert_array_equal(getattr(pre.actor[0]["input_norm"], field), saved)
+        np.testing.assert_array_equal(getattr(pre.critic[0]["input_norm"], field),
+                                      np.stack([saved, saved]))
+
+
+def test_the_frozen_source_acts_on_raw_observations_with_its_own_statistics(normed_source):
+    """zero-shot acts with the source's actor exactly as the source acted: its statistics on the
+    raw observation, then its layer-normalised network (a float64 NumPy reference)."""
+    run_dir, state = normed_source
+    config = _target("zero-shot", run_dir)
+    trainer = make_trainer(config)
+    obs = jax.jit(jax.vmap(trainer.env.reset))(jax.random.split(jax.random.PRNGKey(4), 16)).obs
+    params = trainer.agent.init(jax.random.PRNGKey(1))
+    got = trainer.agent.act(params, obs, config.hyper())
+    actor = jax.tree_util.tree_map(lambda x: x[0], state.params.actor)
+    stats = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
+    x = np.asarray(normalize(stats, obs))
+    mean = numpy_mlp(actor, x, True)[:, :2]
+    np.testing.assert_allclose(got, np.tanh(mean), atol=1e-5)
+    assert not np.allclose(got, np.tanh(numpy_mlp(actor, np.asarray(obs), True)[:, :2]), atol=1e-2)
+
+
+@pytest.mark.slow
+def test_fine_tuning_trains_the_source_networks_and_keeps_their_statistics(normed_source):
+    run_dir, state = normed_source
+    config = _target("ft-sac", run_dir)
+    trainer = make_trainer(config)
+    hyper = config.hyper()
+    start = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(1), hyper)
+    end, _ = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)(start, hyper)
+    saved = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
+    twins = jax.tree_util.tree_map(lambda x: np.stack([x, x]), saved)
+    for net, want in ((end.params.actor, saved), (end.params.critic, twins)):
+        assert ["norm" in layer for layer in net] == [True, True, False]
+        for a, b in zip(net[0]["input_norm"], want):
+            np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(end.params.actor[0]["w"], start.params.actor[0]["w"])
+    assert not np.array_equal(end.params.critic[0]["w"], start.params.critic[0]["w"])
+    assert end.obs_stats is None  # the target keeps no statistics of its own
+
+
+# ------------------------------------------------------------------- the table's readings
+def test_the_recipe_table_reads_the_last_minute_and_the_first_times(tmp_path):
+    """Hand-made metrics of a 2-seed cell: evaluations every 20 s of training to 100 s, then the
+    final one; the last minute is 40-100 s."""
+    from experiments.recipe import annotate
+    from lt_sac.runfolder import write_json, write_metrics
+
+    evals = [[0.5, 0.1], [0.92, 0.3], [0.88, 0.96], [0.97, 0.91], [0.95, 0.99]]  # 20 .. 100 s
+    lines = [{"chunk": i, "env_steps": 1000 * (i + 1), "updates": 100 * (i + 1),
+              "wall_time": 20.0 * (i + 1), "eval_success": e} for i, e in enumerate(evals)]
+    lines.append({"chunk": 5, "env_steps": 6000, "updates": 600, "wall_time": 120.0})
+    run_dir = tmp_path / "cell"
+    run_dir.mkdir()
+    write_metrics(run_dir, lines)
+    write_json(run_dir / "summary.json", {"status": "finished", "eval_success": [0.9, 1.0],
+                                          "compile_s": {"chunk": 30.0, "alongside": 25.0}})
+    row = {"cell": "cell"}
+    annotate([row], tmp_path, {"cell": [1.5, 2.5]})
+    # last minute of 120 s: the evaluations at 60, 80, 100 s and the final one at 120 s
+    last = np.array([[0.88, 0.96], [0.97, 0.91], [0.95, 0.99], [0.9, 1.0]])
+    assert row["hold_evaluations"] == 4
+    assert row["pooled"] == pytest.approx(last.mean())
+    assert row["pooled_min"] == pytest.approx(last.mean(axis=0).min())
+    assert row["strict_min"] == 0.88 and row["held"] == 1
+    assert row["reached90"] == 2 and row["t90"] == pytest.approx((40.0 + 60.0) / 2)
+    assert row["steps90"] == pytest.approx((2000 + 3000) / 2)
+    assert row["reached95"] == 2 and row["t95"] == pytest.approx((80.0 + 60.0) / 2)
+    assert row["updates95"] == pytest.approx((400 + 300) / 2)
+    assert (row["wall_s"], row["env_steps"], row["updates"]) == (120.0, 6000, 600)
+    assert row["start_s"] == 30.0 and row["load"] == "1.5-2.5"
+
+
+@pytest.mark.parametrize("algo", ["sac", "l-sac"])
+def test_every_preset_makes_a_valid_config_with_its_env(algo):
+    """Each preset's fields pass validation together (e.g. the recipe's n_step with its buffer and
+    prefill) and its env options are ones ``envs.EnvConfig`` accepts."""
+    import dataclasses
+
+    import envs
+    from lt_sac.config import PRESET_ENV, PRESETS
+
+    fields = {f.name for f in dataclasses.fields(envs.EnvConfig)}
+    for preset in PRESETS:
+        config = make_config(preset, algo=algo)
+        options = config.env_options()
+        assert set(PRESET_ENV[preset]) <= set(options) <= fields
+        envs.EnvConfig(scenario=config.scenario, **options)
+        assert all(getattr(config, k) == v for k, v in PRESETS[preset].items())
+
+
+def test_a_preset_reward_never_silently_replaces_ibrm():
+    with pytest.raises(ValueError, match="would replace lt-sac's IBRM"):
+        make_config("recipe", algo="lt-sac", pretrained="src")
+    chosen = make_config("recipe", algo="lt-sac", pretrained="src", env=(("reward", "ibrm"),))
+    assert chosen.env_options()["reward"] == "ibrm"
+    assert make_config("fast", algo="lt-sac", pretrained="src").env_options()["reward"] == "ibrm"
+
+
+# ------------------------------------------------------------------------------------ CrossQ
+def test_batch_renorm_against_numpy_and_its_fixed_point():
+    from lt_sac.nn import BRN_EPS, BRN_MOMENTUM, BatchRenorm, batch_renorm
+
+    h = np.random.default_rng(0).normal(2.0, 3.0, size=(64, 5)).astype(np.float32)
+    stats = BatchRenorm(jnp.asarray([0.0, 1.0, 2.0, 3.0, 4.0]), jnp.asarray([1.0, 4.0, 9.0, 0.5, 100.0]))
+    out, moved = batch_renorm(jnp.asarray(h), stats, train=True)
+    mu, var = h.mean(0), h.var(0)
+    sigma, sigma_b = np.sqrt(np.asarray(stats.var) + BRN_EPS), np.sqrt(var + BRN_EPS)
+    r = np.clip(sigma_b / sigma, 1 / 3, 3)
+    d = np.clip((mu - np.asarray(stats.mean)) / sigma, -5, 5)
+    np.testing.assert_allclose(out, (h - mu) / sigma_b * r + d, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(moved.mean, np.asarray(stats.mean) + BRN_MOMENTUM * (mu - stats.mean), rtol=1e-5)
+    np.testing.assert_allclose(moved.var, np.asarray(stats.var) + BRN_MOMENTUM * (var - stats.var), rtol=1e-5)
+    # evaluation: the running statistics, unmoved
+    out, same = batch_renorm(jnp.asarray(h), stats, train=False)
+    np.testing.assert_allclose(out, (h - np.asarray(stats.mean)) / sigma, rtol=1e-5)
+    assert same is stats
+    # running statistics equal to the batch's: r = 1, d = 0, training and evaluation agree
+    at_batch = BatchRenorm(jnp.asarray(mu), jnp.asarray(var))
+    np.testing.assert_allclose(batch_renorm(jnp.asarray(h), at_batch, True)[0],
+                               batch_renorm(jnp.asarray(h), at_batch, False)[0], rtol=1e-4, atol=1e-5)
+
+
+def test_crossq_update_targets_the_joint_batch_and_keeps_no_target_critics():
+    from lt_sac.nn import BRN_MOMENTUM
+    from lt_sac.sac import critic_apply_train, gaussian_agent, sac_init, sac_update
+
+    obs_size, act_size = 3, 2
+    config = make_config(hidden=(16, 16), gamma=0.9, crossq=True)
+    agent = gaussian_agent(obs_size, act_size, config.hidden)
+    hyper = config.hyper()
+    params, opt = sac_init(jax.random.PRNGKey(0), agent, obs_size, act_size, config.hidden, hyper,
+                           critic_batch_renorm=True)
+    assert all(isinstance(layer["norm"], type(params.critic[0]["norm"])) for layer in params.critic[:-1])
+    k = jax.random.split(jax.random.PRNGKey(1), 4)
+    n = 32
+    batch = {"obs": jax.random.normal(k[0], (n, obs_size)),
+             "action": jax.random.uniform(k[1], (n, act_size), minval=-1, maxval=1),
+             "reward": jax.random.normal(k[2], (n,)), "next_obs": jax.random.normal(k[3], (n, obs_size)),
+             "terminated": jnp.asarray(np.tile([0.0, 1.0], n // 2)), "truncated": jnp.zeros(n)}
+    key = jax.random.PRNGKey(2)
+    new, _, diag = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -2.0, crossq=True),
+                           compiler_options=FAST_COMPILE)(params, opt, batch, key)
+    # the loss of the joint forward, its second half the (stopped) bootstrap
+    k_next, _ = jax.random.split(key)
+    a_next, logp = agent.sample(params.actor, batch["next_obs"], k_next, hyper)
+    both, _ = critic_apply_train(params.critic, jnp.concatenate([batch["obs"], batch["next_obs"]]),
+                                 jnp.concatenate([batch["action"], a_next]))
+    both = np.asarray(both, np.float64)
+    alpha = float(np.exp(params.log_alpha))
+    y = np.asarray(batch["reward"]) + 0.9 * (1 - np.asarray(batch["terminated"])) * \
+        (both[:, n:].min(axis=0) - alpha * np.asarray(logp))
+    assert float(diag["critic_loss"]) == pytest.approx(np.mean(np.sum((both[:, :n] - y) ** 2, axis=0)),
+                                                       rel=1e-4)
+    # no target critics: they are the critics; the first layer's running mean moved by the batch
+    for a, b in zip(jax.tree_util.tree_leaves(new.target_critic), jax.tree_util.tree_leaves(new.critic)):
+        np.testing.assert_array_equal(a, b)
+    x = np.concatenate([np.concatenate([batch["obs"], batch["next_obs"]]),
+                        np.concatenate([batch["action"], a_next])], axis=1)
+    h = np.einsum("bi,tio->tbo", x, np.asarray(params.critic[0]["w"])) + \
+        np.asarray(params.critic[0]["b"])[:, None]
+    np.testing.assert_allclose(new.critic[0]["norm"].mean, BRN_MOMENTUM * h.mean(axis=1), rtol=1e-4,
+                               atol=1e-6)
+    assert not np.array_equal(new.critic[0]["w"], params.critic[0]["w"])
+
+
+def test_crossq_trains_in_the_trainer():
+    config = make_config(hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=512,
+                         learning_starts=64, chunk_iterations=20, total_steps=144, crossq=True,
+                         env=(("episode_pairs", 16),))
+    trainer = make_trainer(config)
+    hyper = config.hyper()
+    run = jax.jit(lambda k: trainer.chunk(trainer.init(k, hyper), hyper), compiler_options=FAST_COMPILE)
+    state, metrics = run(jax.random.PRNGKey(0))
+    assert all(np.isfinite(float(metrics[k])) for k in ("critic_loss", "actor_loss", "q"))
+    assert float(jnp.max(jnp.abs(state.params.critic[0]["norm"].mean))) > 0  # the statistics moved
+    with pytest.raises(ValueError, match="crossq renormalises the critics' batches"):
+        make_config(crossq=True, layer_norm="both")
