@@ -151,7 +151,7 @@ def test_the_grid_one_cell_per_process_gives_the_local_table(folders, cache_env,
                       range(len(listed))))
     _experiment("experiments.pretrain", "--collect", *where, env=env)
     local, _ = folders
-    assert (tmp_path / "out" / "quick" / "pretrain.csv").read_text() == (local / "pretrain.csv").read_text()
+    assert (tmp_path / "out" / "pretrain.csv").read_text() == (local / "pretrain.csv").read_text()
 
 
 def test_listed_commands_make_the_cells_config(tmp_path):
