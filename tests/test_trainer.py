@@ -41,6 +41,7 @@ TINY = dict(hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=512, learnin
             record_episodes=0)
 SWEEP = {"lr": [1e-3, 3e-3]}  # with seeds=2: runs (0, 1e-3), (1, 1e-3), (0, 3e-3), (1, 3e-3)
 TIMING_KEYS = {"wall_time", "env_steps_per_s", "updates_per_s"}
+SUMMARY_TIMING_KEYS = {"wall_time", "startup_s", "compile_s"}
 
 SCRIPT = textwrap.dedent("""
     import json, sys
@@ -243,7 +244,7 @@ def test_resume_equals_an_uninterrupted_run(two_devices):
     for x, y in zip(lines_whole, lines_split):
         assert {k: v for k, v in x.items() if k not in TIMING_KEYS} == \
                {k: v for k, v in y.items() if k not in TIMING_KEYS}
-    strip = lambda s: {k: v for k, v in s.items() if k != "wall_time"}
+    strip = lambda s: {k: v for k, v in s.items() if k not in SUMMARY_TIMING_KEYS}
     # NaN path lengths (no success) compare equal through their JSON text.
     assert json.dumps(strip(out["whole"])) == json.dumps(strip(out["rest"]))
 
