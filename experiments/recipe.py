@@ -1,6 +1,6 @@
 """The many-env off-policy recipe, ingredient by ingredient: which of the published ingredients
 pay on a 2-core CPU with 45-d LiDAR observations (issue 13). From scratch (plain SAC, raw scan) on
-(a), (c) and (f), 5 seeds vmapped per cell, one cell at a time, an evaluation (100 trials per seed)
+(c), (f) and (a), 5 seeds vmapped per cell, one cell at a time, an evaluation (100 trials per seed)
 after every chunk:
 
 - ``fast``: the ``fast`` preset as the experiments recorded it (``fast-v1``), the baseline;
@@ -12,9 +12,8 @@ after every chunk:
   a joint batch, no target critics), and the reward of ``experiments.best`` (``potential``
   progress, collision -10);
 - ``best``: the combination that won (``RECIPE`` below, also the ``recipe`` preset of
-  ``lt_sac.config``), and on top of it, one at a time, what it does not need: layer normalisation,
-  ``experiments.best``'s schedule (gamma 0.995, learning rate decayed to 5%), observation
-  normalisation.
+  ``lt_sac.config``), and on top of it, one at a time: layer normalisation, ``experiments.best``'s
+  schedule (gamma 0.995, learning rate decayed to 5%), observation normalisation.
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -22,18 +21,21 @@ seed), the strict minimum (the lowest single evaluation of that minute, any seed
 stayed >= 0.9 throughout it, the training wall-clock, env steps and updates at the first evaluation
 >= 0.9 and >= 0.95 (mean over the seeds that got there, and how many did; training seconds,
 compile excluded), the seconds before the first chunk (the chunk's compile, concurrent with the
-init's compile and the prefill), the totals, and the 1-min load average before and after the cell: other work on the CPUs slows
-every wall-clock figure, so compare cells of one run, and read ratios. Intervals are 95% Student-t
-over seeds.
+init's compile and the prefill), the totals, and the 1-min load average before and after the
+cell: other work on the CPUs slows every wall-clock figure, so compare cells of one run, and read
+ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
+one cell compiled or allocated outlives it.
 
     python -m experiments.recipe [--quick]   # full: 36 cells, ~1.5 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
@@ -46,9 +48,10 @@ from lt_sac.scoring import mean_ci95
 
 NAME = "recipe"
 TITLE = "The recipe, ingredient by ingredient (sac from scratch, seeds vmapped per cell)"
-ARENAS = ("a", "c", "f")
-STEPS = {"a": 40_000, "c": 160_000, "f": 160_000}
-"""Env steps per cell of the full budget (a few minutes of a 5-seed cell on 2 busy cores)."""
+ARENAS = ("c", "f", "a")
+"""The hard arenas first (and first in the table), then (a)."""
+STEPS = 160_000
+"""Env steps per cell of the full budget: 10,000 updates, 2-4 minutes of a 5-seed cell on 2 cores."""
 HOLD_S = 60.0
 THRESHOLDS = (0.9, 0.95)
 REWARD = (("reward", "potential"), ("collision_reward", -10.0))
@@ -89,7 +92,8 @@ COLUMNS = (("scenario", "arena", 0), ("label", "learner", 0), ("seeds", "seeds",
 
 
 def cells(budget: Budget) -> list[Cell]:
-    """Every variant on every arena of ``ARENAS`` (the quick budget: ``QUICK_VARIANTS`` on (a))."""
+    """Every variant on every arena of ``ARENAS`` (the quick budget: ``QUICK_VARIANTS`` on (a),
+    its only arena of the three)."""
     arenas = [s for s in ARENAS if s in budget.scenarios]
     names = VARIANTS if budget == FULL else QUICK_VARIANTS
     chunk = dict(budget.overrides).get("chunk_iterations", 500)
@@ -99,7 +103,7 @@ def cells(budget: Budget) -> list[Cell]:
             label, config, env = VARIANTS[name]
             config = dict(config, eval_every=1)
             if budget == FULL:
-                config["total_steps"] = STEPS[s]
+                config["total_steps"] = STEPS
             if config.get("actor_every", 1) > 1 and chunk % config["actor_every"]:
                 config["chunk_iterations"] = chunk + config["actor_every"] - chunk % config["actor_every"]
             out.append(cell(s, "sac", name, env=env, config=tuple(sorted(config.items())), label=label))
@@ -154,11 +158,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     load_path = out / f"{NAME}_load.json"
     loads = json.loads(load_path.read_text()) if load_path.is_file() else {}
     trained = 0
-    for c in grid:  # one at a time, each with the load average it ran under
+    for c in grid:  # one at a time, each in a fresh process, with the load average it ran under
         if is_finished(runs / c.name):
             continue
         before = os.getloadavg()[0]
-        train_cells([c], budget, runs)
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            pool.submit(train_cells, [c], budget, runs).result()
         loads[c.name] = [before, os.getloadavg()[0]]
         load_path.write_text(json.dumps(loads, indent=2) + "\n")
         trained += 1
