@@ -1,26 +1,83 @@
-"""Shared fixtures and settings of the suite: the compile settings (``FAST_COMPILE``); each env is made once per session and its jitted functions
-are shared, so every JAX compile happens at most once. ``jax.jit`` compiles lazily on first call,
-so a fixture costs only the env's construction until a test actually uses a function.
+"""Shared fixtures and settings of the suite: the compile setting, the learner's probe
+environments (``ProbeEnv``, ``Bandit``), and each env made once per session with its jitted
+functions shared, so every JAX compile happens at most once. ``jax.jit`` compiles lazily on first
+call, so a fixture costs only the env's construction until a test actually uses a function.
+
+Every compile of the suite (ours and the library's, in this process and in the subprocesses it
+starts, which inherit the environment) runs at XLA's backend optimisation level 0: the same maths
+in about a third of the compile time, slower code that the tests' short runs do not notice. It is
+set in ``XLA_FLAGS`` before JAX is imported, because XLA reads the flags once, when its CPU
+backend starts.
 
 Also NumPy float64 reference implementations (scene signed distance, mover scripts) written from
 ``envs/data/scenarios.json``'s format, independently of ``envs``: tests compare against them.
 """
 from __future__ import annotations
 
-import math
-from types import SimpleNamespace
+import os
 
-import jax
-import numpy as np
-import pytest
+os.environ["XLA_FLAGS"] = " ".join(filter(None, (os.environ.get("XLA_FLAGS"),
+                                                 "--xla_backend_optimization_level=0")))
 
-import envs
-from envs.scenarios import load_specs
+import math  # noqa: E402  (below the flags: see the module docstring)
+from types import SimpleNamespace  # noqa: E402
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
-"""Compiler options of the tests' jits (``jax.jit(f, compiler_options=FAST_COMPILE)``): XLA's
-backend optimisation level 0, the same maths in about a third of the compile time, slower code
-that the tests' short runs do not notice. Test modules import it from here."""
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from brax.envs.base import Env, State  # noqa: E402
+
+import envs  # noqa: E402
+from envs.scenarios import load_specs  # noqa: E402
+from lt_sac.config import make_config  # noqa: E402
+from lt_sac.trainer import make_trainer  # noqa: E402
+
+
+class ProbeEnv(Env):
+    """Base of the learner's probe environments: a brax ``Env`` with ``OBS_SIZE``-d observations
+    and ``ACT_SIZE``-d actions on the JAX backend; subclasses give ``reset`` and ``step``."""
+    OBS_SIZE = 1
+    ACT_SIZE = 2
+
+    @property
+    def observation_size(self):
+        return self.OBS_SIZE
+
+    @property
+    def action_size(self):
+        return self.ACT_SIZE
+
+    @property
+    def backend(self):
+        return "jax"
+
+
+class Bandit(ProbeEnv):
+    """A one-step bandit (observation 1, actions 2): reward ``-|a - target|^2``, every step ends
+    the episode (``truncate``: by a timeout, else by a termination); ``nan_after``: the reward of
+    an env turns NaN after that many of its steps. ``Bandit.value(a)``: the reward, in NumPy."""
+
+    def __init__(self, target=(0.5, -0.3), truncate: bool = False, nan_after=None):
+        self.target = np.asarray(target, np.float32)
+        self.truncate = truncate
+        self.nan_after = nan_after
+
+    def reset(self, rng):
+        z = jnp.zeros(())
+        return State(pipeline_state=jnp.zeros((), jnp.int32), obs=jnp.ones(1), reward=z, done=z,
+                     metrics={}, info={"truncation": z})
+
+    def step(self, state, action):
+        n = state.pipeline_state + 1
+        reward = -jnp.sum(jnp.square(action - jnp.asarray(self.target)))
+        if self.nan_after is not None:
+            reward = jnp.where(n > self.nan_after, jnp.nan, reward)
+        return state.replace(pipeline_state=n, reward=reward, done=jnp.ones(()),
+                             info={"truncation": jnp.full((), float(self.truncate))})
+
+    def value(self, action):
+        return -np.sum((np.asarray(action) - self.target) ** 2, axis=-1)
 
 
 def _compiled(env):
@@ -73,6 +130,26 @@ def pool_resets(pool):
 def env_biom():
     """Scenario (e) (statics and movers), BIOM with the auto (dynamic) layout, 2 scans stacked."""
     return _compiled(envs.make("e", observation="biom", history=2, episode_pairs=64))
+
+
+TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_048,
+            learning_starts=64, eval_trials=4, eval_every=0, record_episodes=0,
+            env=(("episode_pairs", 16),))
+"""A tiny learner on (a): 16-wide networks, 4 envs, 16 prefill iterations, chunks of 20."""
+
+
+@pytest.fixture(scope="session")
+def normed_run():
+    """A sac run on (a) with layer norm in actor and critics and observation statistics
+    (``TINY``, one chunk): (config, trainer, hyper, state after init, state after the chunk),
+    shared by the normalisation and the recipe tests (one compile of init and chunk)."""
+    config = make_config("fast", total_steps=64 + 80, layer_norm="both", obs_norm=True, **TINY)
+    trainer = make_trainer(config)
+    hyper = config.hyper()
+    start = jax.jit(trainer.init)(jax.random.PRNGKey(0), hyper)
+    end, _ = jax.jit(trainer.chunk)(start, hyper)
+    return SimpleNamespace(config=config, trainer=trainer, hyper=hyper,
+                           start=jax.device_get(start), end=jax.device_get(end))
 
 
 # ------------------------------------------------------------------ NumPy float64 references

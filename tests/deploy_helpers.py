@@ -15,7 +15,6 @@ import numpy as np
 
 from lt_sac.checkpoint import save_checkpoint
 from lt_sac.trainer import make_trainer
-from conftest import FAST_COMPILE
 
 ROBOT_PYTHON = "/usr/bin/python3"
 """Debian's system Python: the robot side (rospy, NumPy 1.24, no JAX)."""
@@ -29,7 +28,7 @@ def write_run_folder(path: Path, config, seeds=(0, 1)):
     trainer = make_trainer(config)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     hypers = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (len(seeds),)), config.hyper())
-    state = jax.device_get(jax.jit(jax.vmap(trainer.init), compiler_options=FAST_COMPILE)(keys, hypers))
+    state = jax.device_get(jax.jit(jax.vmap(trainer.init))(keys, hypers))
     save_checkpoint(path / "checkpoint.npz", state, {"chunk": 0, "env_steps": 0})
     (path / "config.json").write_text(json.dumps(
         {"config": config.to_dict(), "sweep": {}, "runs": [{"seed": s} for s in seeds]}))
@@ -58,7 +57,7 @@ def record_states(env, act, key, n_envs: int, n_steps: int) -> dict[str, np.ndar
         state = jax.vmap(env.reset)(jax.random.split(key, n_envs))
         return jax.lax.scan(body, state, None, n_steps)[1]
 
-    out = jax.jit(rollout, compiler_options=FAST_COMPILE)(key)
+    out = jax.jit(rollout)(key)
     return {k: np.asarray(v) for k, v in jax.device_get(out).items()}
 
 

@@ -20,7 +20,6 @@ from lt_sac.policy import deterministic_action
 from lt_sac.runfolder import (CHECKPOINT, CONFIG, SavedConfig, load_pretrained, read_config,
                               with_source, write_config)
 from lt_sac.trainer import make_trainer
-from conftest import FAST_COMPILE
 
 TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
             learning_starts=64, eval_trials=4, eval_every=0, record_episodes=0)
@@ -32,7 +31,7 @@ def _source(tmp_path_factory, algo):
     run_dir = tmp_path_factory.mktemp(f"src-{algo}")
     config = make_config("fast", algo=algo, total_steps=64 + 2 * 80, **TINY)
     trainer = make_trainer(config)
-    init = jax.jit(jax.vmap(trainer.init), compiler_options=FAST_COMPILE)
+    init = jax.jit(jax.vmap(trainer.init))
     hyper = jax.tree_util.tree_map(lambda x: x[None], config.hyper())
     state = init(jax.random.PRNGKey(0)[None], hyper)
     save_checkpoint(run_dir / CHECKPOINT, jax.device_get(state), {"chunk": 0, "env_steps": 0})
@@ -59,8 +58,8 @@ def _target(algo, source, **kw):
 def _trained(config, chunks=2):
     trainer = make_trainer(config)
     hyper = config.hyper()
-    init = jax.jit(trainer.init, compiler_options=FAST_COMPILE)
-    chunk = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)
+    init = jax.jit(trainer.init)
+    chunk = jax.jit(trainer.chunk)
     start = init(jax.random.PRNGKey(1), hyper)
     state, metrics = start, None
     for _ in range(chunks):
@@ -158,7 +157,7 @@ def test_zero_shot_acts_as_the_pretrained_policy(raw_source):
     config = _target("zero-shot", raw_source)
     trainer = make_trainer(config)
     pre = load_pretrained(raw_source)
-    state = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(0), config.hyper())
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), config.hyper())
     obs = state.env_state.obs
     np.testing.assert_array_equal(trainer.agent.act(state.params.actor, obs, config.hyper()),
                                   deterministic_action(pre.actor, obs))

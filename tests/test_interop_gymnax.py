@@ -15,7 +15,6 @@ import rejax
 from rejax.compat import create as rejax_create
 
 from envs import gymnax_env
-from conftest import FAST_COMPILE
 
 
 
@@ -41,7 +40,7 @@ def _vmapped_rollout(env, params, actions, key):
     return reset, jax.lax.scan(body, reset[1], (actions, keys))[1]
 
 
-_compiled_rollout = jax.jit(_vmapped_rollout, static_argnums=0, compiler_options=FAST_COMPILE)
+_compiled_rollout = jax.jit(_vmapped_rollout, static_argnums=0)
 
 
 def _rollout(env, params, actions, key):
@@ -114,8 +113,7 @@ def test_step_is_navenv_step_with_gymnax_flags(nav_a):
         return out[1], (out, nav.step(state, forward), state.pipeline_state.episode)
 
     obs0, state = env.reset(jax.random.PRNGKey(3), params)
-    run = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.PRNGKey(4), 200)),
-                  compiler_options=FAST_COMPILE)
+    run = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.PRNGKey(4), 200)))
     out, ref, episode = jax.device_get(run(state)[1])
     np.testing.assert_array_equal(obs0, jax.jit(nav.reset)(jax.random.PRNGKey(3)).obs)
     obs, next_state, reward, done, info = out
@@ -164,10 +162,9 @@ def test_rejax_sac_learns_scenario_a(nav_a):
                             skip_initial_evaluation=True)
     algo = algo.replace(eval_callback=lambda algo, ts, key: ())  # scored below instead
     untrained = algo.init_state(jax.random.PRNGKey(0))
-    trained, _ = jax.jit(lambda ts: algo.train(train_state=ts), compiler_options=FAST_COMPILE)(
+    trained, _ = jax.jit(lambda ts: algo.train(train_state=ts))(
         untrained)
-    score = jax.jit(lambda ts, k: _first_episodes(env, params, algo.make_act(ts), k),
-                    compiler_options=FAST_COMPILE)
+    score = jax.jit(lambda ts, k: _first_episodes(env, params, algo.make_act(ts), k))
     success_before, return_before = map(float, score(untrained, jax.random.PRNGKey(1)))
     success_after, return_after = map(float, score(trained, jax.random.PRNGKey(1)))
     assert int(trained.global_step) >= 24_000

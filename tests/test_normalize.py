@@ -7,15 +7,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import Env, State
+from brax.envs.base import State
 
 from lt_sac.checkpoint import load_checkpoint, save_checkpoint
 from lt_sac.config import make_config
 from lt_sac.normalize import CLIP, VAR_EPS, RunningStats, init_stats, normalize, update_stats
 from lt_sac.policy import deterministic_action
 from lt_sac.trainer import make_trainer, policy_params
+from conftest import TINY, ProbeEnv
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 
 def numpy_normalize(mean, var, obs):
@@ -58,25 +58,10 @@ def test_normalize_matches_the_numpy_formula_and_clips():
 
 
 # ------------------------------------------------------------------------------------- trainer
-CONFIG = dict(scenario="a", hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=4096,
-              learning_starts=64, chunk_iterations=20, total_steps=144, obs_norm=True,
-              env=(("episode_pairs", 16),))
-
-
-@pytest.fixture(scope="module")
-def trained():
-    config = make_config(**CONFIG)
-    trainer = make_trainer(config)
-    hyper = config.hyper()
-    state0 = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(0), hyper)
-    state1, _ = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)(state0, hyper)
-    return config, trainer, hyper, state0, state1
-
-
-def test_statistics_are_those_of_every_observation_acted_on(trained):
+def test_statistics_are_those_of_every_observation_acted_on(normed_run):
     """The buffer holds, raw, the observation of every transition: the statistics after the
     prefill and after a chunk are those of the buffer's observations (not yet wrapped)."""
-    config, _, _, state0, state1 = trained
+    config, state0, state1 = normed_run.config, normed_run.start, normed_run.end
     for state, n in ((state0, config.prefill_iterations * 4),
                      (state1, (config.prefill_iterations + config.chunk_iterations) * 4)):
         obs = np.asarray(state.buffer.data["obs"][:n], np.float64)
@@ -86,8 +71,8 @@ def test_statistics_are_those_of_every_observation_acted_on(trained):
     assert not np.allclose(state0.obs_stats.mean, state1.obs_stats.mean)
 
 
-def test_every_network_carries_the_current_statistics(trained):
-    _, _, _, state0, state1 = trained
+def test_every_network_carries_the_current_statistics(normed_run):
+    state0, state1 = normed_run.start, normed_run.end
     for state in (state0, state1):
         twins = jax.tree_util.tree_map(lambda x: np.stack([x, x]), state.obs_stats)
         for net, want in ((state.params.actor, state.obs_stats), (state.params.critic, twins)):
@@ -99,10 +84,10 @@ def test_every_network_carries_the_current_statistics(trained):
             np.testing.assert_allclose(a, b, rtol=1e-6)
 
 
-def test_the_evaluation_policy_acts_on_raw_observations_with_the_statistics_as_they_are(trained):
+def test_the_evaluation_policy_acts_on_raw_observations_with_the_statistics_as_they_are(normed_run):
     """``Trainer.act`` on ``policy_params(state)``, as evaluation and recording apply it, is the
     network on ``normalize(stats, obs)``; acting reads the statistics, never moves them."""
-    _, trainer, hyper, _, state = trained
+    trainer, hyper, state = normed_run.trainer, normed_run.hyper, normed_run.end
     obs = jax.random.uniform(jax.random.PRNGKey(3), (64, state.obs_stats.mean.shape[0]),
                              minval=-1.0, maxval=1.0)
     act = jax.jit(trainer.act)
@@ -114,9 +99,11 @@ def test_the_evaluation_policy_acts_on_raw_observations_with_the_statistics_as_t
     np.testing.assert_array_equal(act(policy_params(state), obs, hyper), got)
 
 
-class Point(Env):
+class Point(ProbeEnv):
     """A point pushed by the action in the plane, rewarded for staying near the origin; the
     observation is its position plus ``shift`` (smooth dynamics, no episode end)."""
+    OBS_SIZE = 2
+    ACT_SIZE = 2
 
     def __init__(self, shift: float):
         self.shift = shift
@@ -131,18 +118,6 @@ class Point(Env):
         x = state.pipeline_state + 0.1 * action
         return state.replace(pipeline_state=x, obs=x + self.shift, reward=-jnp.sum(x * x))
 
-    @property
-    def observation_size(self):
-        return 2
-
-    @property
-    def action_size(self):
-        return 2
-
-    @property
-    def backend(self):
-        return "jax"
-
 
 @pytest.mark.slow
 def test_training_with_obs_norm_is_invariant_to_shifted_observations():
@@ -150,11 +125,10 @@ def test_training_with_obs_norm_is_invariant_to_shifted_observations():
     observations shifted by 5 the same run up to rounding; without it the first layer sees
     other inputs and the run goes elsewhere."""
     def final_actor(obs_norm, shift):
-        config = make_config(**{**CONFIG, "obs_norm": obs_norm, "scenario": "a"})
+        config = make_config(total_steps=144, obs_norm=obs_norm, **TINY)
         trainer = make_trainer(config, Point(shift))
         hyper = config.hyper()
-        run = jax.jit(lambda k: trainer.chunk(trainer.init(k, hyper), hyper)[0].params.actor,
-                      compiler_options=FAST_COMPILE)
+        run = jax.jit(lambda k: trainer.chunk(trainer.init(k, hyper), hyper)[0].params.actor)
         return [layer[k] for layer in run(jax.random.PRNGKey(5)) for k in ("w", "b")]
 
     gap = lambda a, b: max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(a, b))
@@ -162,8 +136,8 @@ def test_training_with_obs_norm_is_invariant_to_shifted_observations():
     assert gap(final_actor(False, 0.0), final_actor(False, 5.0)) > 1e-2
 
 
-def test_checkpoints_hold_the_statistics(trained, tmp_path):
-    _, _, _, _, state = trained
+def test_checkpoints_hold_the_statistics(normed_run, tmp_path):
+    state = normed_run.end
     save_checkpoint(tmp_path / "c.npz", state, {"chunk": 1})
     with np.load(tmp_path / "c.npz") as data:
         for field in ("mean", "var", "count"):

@@ -15,13 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import Env, State
+from brax.envs.base import State
 
 from lt_sac.config import make_config
 from lt_sac.nstep import nstep_batch, nstep_sample, window_rows
 from lt_sac.trainer import make_trainer
+from conftest import ProbeEnv
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
 PERIOD = 10
 REWARD = np.array([0.1, 0.2, 8.0, 0.4, 0.5, -2.0, 0.7, 0.8, 0.9, 1.0], np.float32)
 TERMINATED = np.array([0, 0, 1, 0, 0, 1, 0, 0, 0, 0], np.float32)
@@ -43,7 +43,12 @@ EXPECTED = {
 }
 
 
-class Schedule(Env):
+class Schedule(ProbeEnv):
+    """Position p cycles 0..PERIOD-1; step p pays REWARD[p] and ends the episode as
+    TERMINATED / TRUNCATED say (an episode's positions are known, so are its n-step targets)."""
+    OBS_SIZE = 1
+    ACT_SIZE = 1
+
     def reset(self, rng):
         p = jax.random.randint(rng, (), 0, PERIOD)
         z = jnp.zeros(())
@@ -58,25 +63,13 @@ class Schedule(Env):
                              reward=jnp.asarray(REWARD)[p], done=done,
                              info={"truncation": jnp.asarray(TRUNCATED)[p]})
 
-    @property
-    def observation_size(self):
-        return 1
-
-    @property
-    def action_size(self):
-        return 1
-
-    @property
-    def backend(self):
-        return "jax"
-
 
 def _buffer(buffer_size, iterations, num_envs=4):
     config = make_config(hidden=(8,), num_envs=num_envs, batch_size=8, buffer_size=buffer_size,
                          learning_starts=iterations * num_envs, chunk_iterations=1,
                          total_steps=(iterations + 1) * num_envs, n_step=3, gamma=G)
     trainer = make_trainer(config, Schedule())
-    state = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(0), config.hyper())
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), config.hyper())
     return state.buffer
 
 

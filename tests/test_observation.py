@@ -96,17 +96,23 @@ def test_bitonic_sort_rejects_other_lengths():
         bitonic_sort(jnp.zeros(6))
 
 
+DEFAULT_MEMBERS = [region_members(lidar.beam_angles(60, 2 * math.pi), layout)
+                   for layout in (STATIC_REGIONS, DYNAMIC_REGIONS)]
+DEFAULT_STATISTICS = [jax.jit(functools.partial(region_statistics, members=m))
+                      for m in DEFAULT_MEMBERS]
+"""The default layouts on 60 beams, each compiled once for every example of the test below."""
+
+
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_region_statistics_match_numpy_on_the_default_layouts(seed):
     ranges = np.random.default_rng(seed).uniform(0.12, 3.5, (4, 60)).astype(np.float32)
-    for layout in (STATIC_REGIONS, DYNAMIC_REGIONS):
-        members = region_members(lidar.beam_angles(60, 2 * math.pi), layout)
+    for members, statistics in zip(DEFAULT_MEMBERS, DEFAULT_STATISTICS):
         expect = np.stack([np.stack([f(ranges[:, m], axis=-1) for f in (np.min, np.mean, np.std,
                                                                         np.median)], -1)
                            for m in members], -2)
-        np.testing.assert_allclose(np.asarray(region_statistics(jnp.asarray(ranges), members)),
-                                   expect, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(statistics(jnp.asarray(ranges))), expect,
+                                   rtol=1e-5, atol=1e-6)
 
 
 def test_scan_features_normalise_and_order():

@@ -1,6 +1,7 @@
 """The learner options of the recipe (README, "Recipe"): layer normalisation carried by the
 networks' parameters, the delayed actor step under vmap, their validation, and how a transfer run
 treats a source trained with layer normalisation and observation statistics."""
+import dataclasses
 import json
 import re
 
@@ -9,14 +10,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
+from experiments.recipe import annotate
 from lt_sac.checkpoint import save_checkpoint
-from lt_sac.config import TrainConfig, make_config
-from lt_sac.nn import LN_EPS, LayerNorm, mlp_apply, mlp_init
+from lt_sac.config import PRESET_ENV, PRESETS, TrainConfig, make_config
+from lt_sac.nn import (BRN_EPS, BRN_MOMENTUM, LN_EPS, BatchRenorm, LayerNorm, batch_renorm,
+                       mlp_apply, mlp_init)
 from lt_sac.normalize import normalize
-from lt_sac.runfolder import CHECKPOINT, CONFIG, load_pretrained
+from lt_sac.runfolder import CHECKPOINT, CONFIG, load_pretrained, write_json, write_metrics
+from lt_sac.sac import critic_apply_train, gaussian_agent, sac_init, sac_update
 from lt_sac.trainer import make_trainer
+from conftest import TINY, Bandit
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
 SIZES = (5, 16, 16, 3)
 
 
@@ -108,12 +113,12 @@ def test_the_actor_steps_on_every_kth_update_under_vmap(per_iteration, every, it
     config = make_config(hidden=(8,), num_envs=4, batch_size=16, buffer_size=512,
                          learning_starts=16, chunk_iterations=iterations,
                          updates_per_iteration=per_iteration, actor_every=every,
-                         total_steps=16 + 4 * iterations, env=(("episode_pairs", 16),))
-    trainer = make_trainer(config)
+                         total_steps=16 + 4 * iterations)
+    trainer = make_trainer(config, Bandit())
     hyper = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), config.hyper())
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
     run = jax.vmap(lambda k, h: trainer.chunk(trainer.init(k, h), h))
-    state, metrics = jax.jit(run, compiler_options=FAST_COMPILE)(keys, hyper)
+    state, metrics = jax.jit(run)(keys, hyper)
     updates = iterations * per_iteration
     np.testing.assert_array_equal(state.opt.critic.step, [updates, updates])
     np.testing.assert_array_equal(state.opt.actor.step, [updates // every] * 2)
@@ -125,24 +130,14 @@ def test_the_actor_steps_on_every_kth_update_under_vmap(per_iteration, every, it
 
 
 # ---------------------------------------------------------------------------------- transfer
-TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
-            learning_starts=64, eval_trials=4, eval_every=0, record_episodes=0,
-            env=(("episode_pairs", 16),))
-
-
 @pytest.fixture(scope="module")
-def normed_source(tmp_path_factory):
-    """A run folder of a sac run with layer norm in both networks and observation statistics,
-    after one chunk (so the statistics are not the prefill's alone)."""
+def normed_source(normed_run, tmp_path_factory):
+    """``normed_run`` saved as a run folder of one seed (so its statistics are not the
+    prefill's alone): (folder, the saved state, leading seed axis)."""
     run_dir = tmp_path_factory.mktemp("src-normed")
-    config = make_config("fast", total_steps=64 + 80, layer_norm="both", obs_norm=True, **TINY)
-    trainer = make_trainer(config)
-    hyper = jax.tree_util.tree_map(lambda x: x[None], config.hyper())
-    run = jax.jit(jax.vmap(lambda k, h: trainer.chunk(trainer.init(k, h), h)[0]),
-                  compiler_options=FAST_COMPILE)
-    state = jax.device_get(run(jax.random.PRNGKey(0)[None], hyper))
+    state = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], normed_run.end)
     save_checkpoint(run_dir / CHECKPOINT, state, {"chunk": 1, "env_steps": 144})
-    (run_dir / CONFIG).write_text(json.dumps({"config": config.to_dict(), "sweep": {},
+    (run_dir / CONFIG).write_text(json.dumps({"config": normed_run.config.to_dict(), "sweep": {},
                                               "runs": [{"seed": 0}]}))
     return run_dir, state
 
@@ -187,8 +182,8 @@ def test_fine_tuning_trains_the_source_networks_and_keeps_their_statistics(norme
     config = _target("ft-sac", run_dir)
     trainer = make_trainer(config)
     hyper = config.hyper()
-    start = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(1), hyper)
-    end, _ = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)(start, hyper)
+    start = jax.jit(trainer.init)(jax.random.PRNGKey(1), hyper)
+    end, _ = jax.jit(trainer.chunk)(start, hyper)
     saved = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
     twins = jax.tree_util.tree_map(lambda x: np.stack([x, x]), saved)
     for net, want in ((end.params.actor, saved), (end.params.critic, twins)):
@@ -204,9 +199,6 @@ def test_fine_tuning_trains_the_source_networks_and_keeps_their_statistics(norme
 def test_the_recipe_table_reads_the_last_minute_and_the_first_times(tmp_path):
     """Hand-made metrics of a 2-seed cell: evaluations every 20 s of training to 100 s, then the
     final one; the last minute is 40-100 s."""
-    from experiments.recipe import annotate
-    from lt_sac.runfolder import write_json, write_metrics
-
     evals = [[0.5, 0.1], [0.92, 0.3], [0.88, 0.96], [0.97, 0.91], [0.95, 0.99]]  # 20 .. 100 s
     lines = [{"chunk": i, "env_steps": 1000 * (i + 1), "updates": 100 * (i + 1),
               "wall_time": 20.0 * (i + 1), "eval_success": e} for i, e in enumerate(evals)]
@@ -236,10 +228,7 @@ def test_the_recipe_table_reads_the_last_minute_and_the_first_times(tmp_path):
 def test_every_preset_makes_a_valid_config_with_its_env(algo):
     """Each preset's fields pass validation together (e.g. the recipe's n_step with its buffer and
     prefill) and its env options are ones ``envs.EnvConfig`` accepts."""
-    import dataclasses
 
-    import envs
-    from lt_sac.config import PRESET_ENV, PRESETS
 
     fields = {f.name for f in dataclasses.fields(envs.EnvConfig)}
     for preset in PRESETS:
@@ -260,8 +249,6 @@ def test_a_preset_reward_never_silently_replaces_ibrm():
 
 # ------------------------------------------------------------------------------------ CrossQ
 def test_batch_renorm_against_numpy_and_its_fixed_point():
-    from lt_sac.nn import BRN_EPS, BRN_MOMENTUM, BatchRenorm, batch_renorm
-
     h = np.random.default_rng(0).normal(2.0, 3.0, size=(64, 5)).astype(np.float32)
     stats = BatchRenorm(jnp.asarray([0.0, 1.0, 2.0, 3.0, 4.0]), jnp.asarray([1.0, 4.0, 9.0, 0.5, 100.0]))
     out, moved = batch_renorm(jnp.asarray(h), stats, train=True)
@@ -283,9 +270,6 @@ def test_batch_renorm_against_numpy_and_its_fixed_point():
 
 
 def test_crossq_update_targets_the_joint_batch_and_keeps_no_target_critics():
-    from lt_sac.nn import BRN_MOMENTUM
-    from lt_sac.sac import critic_apply_train, gaussian_agent, sac_init, sac_update
-
     obs_size, act_size = 3, 2
     config = make_config(hidden=(16, 16), gamma=0.9, crossq=True)
     agent = gaussian_agent(obs_size, act_size, config.hidden)
@@ -300,8 +284,8 @@ def test_crossq_update_targets_the_joint_batch_and_keeps_no_target_critics():
              "reward": jax.random.normal(k[2], (n,)), "next_obs": jax.random.normal(k[3], (n, obs_size)),
              "terminated": jnp.asarray(np.tile([0.0, 1.0], n // 2)), "truncated": jnp.zeros(n)}
     key = jax.random.PRNGKey(2)
-    new, _, diag = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -2.0, crossq=True),
-                           compiler_options=FAST_COMPILE)(params, opt, batch, key)
+    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -2.0, crossq=True))
+    new, _, diag = update(params, opt, batch, key)
     # the loss of the joint forward, its second half the (stopped) bootstrap
     k_next, _ = jax.random.split(key)
     a_next, logp = agent.sample(params.actor, batch["next_obs"], k_next, hyper)
@@ -327,11 +311,10 @@ def test_crossq_update_targets_the_joint_batch_and_keeps_no_target_critics():
 
 def test_crossq_trains_in_the_trainer():
     config = make_config(hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=512,
-                         learning_starts=64, chunk_iterations=20, total_steps=144, crossq=True,
-                         env=(("episode_pairs", 16),))
-    trainer = make_trainer(config)
+                         learning_starts=64, chunk_iterations=20, total_steps=144, crossq=True)
+    trainer = make_trainer(config, Bandit())
     hyper = config.hyper()
-    run = jax.jit(lambda k: trainer.chunk(trainer.init(k, hyper), hyper), compiler_options=FAST_COMPILE)
+    run = jax.jit(lambda k: trainer.chunk(trainer.init(k, hyper), hyper))
     state, metrics = run(jax.random.PRNGKey(0))
     assert all(np.isfinite(float(metrics[k])) for k in ("critic_loss", "actor_loss", "q"))
     assert float(jnp.max(jnp.abs(state.params.critic[0]["norm"].mean))) > 0  # the statistics moved

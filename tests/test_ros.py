@@ -35,7 +35,7 @@ import pytest
 
 from envs import ros_bridge  # noqa: I001  (first: it makes rospy importable, see above)
 import envs
-from deploy_helpers import FAST_COMPILE, ROBOT_PYTHON, goal_seeking_actor, turtlebot_scan
+from deploy_helpers import ROBOT_PYTHON, goal_seeking_actor, turtlebot_scan
 from lt_sac.controller import Controller, load_policy
 from lt_sac.export import policy_arrays, write_policy
 from lt_sac.nn import LayerNorm
@@ -412,8 +412,7 @@ def _reference(scenario: str, seed: int, actor) -> tuple:
     env = envs.make(scenario)
     policy = Policy(gaussian_agent(env.observation_size, 2, (8,)).act, actor)
     key = jax.random.PRNGKey(seed)
-    trials = jax.jit(lambda k: run_trials(env, policy, k, trials=TRIALS, telemetry=True),
-                     compiler_options=FAST_COMPILE)
+    trials = jax.jit(lambda k: run_trials(env, policy, k, trials=TRIALS, telemetry=True))
     return env, jax.device_get(trials(key)), jax.vmap(env.reset)(jax.random.split(key, TRIALS))
 
 
@@ -457,8 +456,7 @@ def _parting_is_explained(env, first, pose: np.ndarray, eps: float = 1e-5) -> bo
     moves = eps * np.concatenate([np.zeros((1, 3)), np.eye(3), -np.eye(3)])
     poses = jax.numpy.asarray(pose[None] + moves, jax.numpy.float32)
     scan = jax.jit(jax.vmap(lambda p: env.telemetry(first.replace(
-        pipeline_state=first.pipeline_state._replace(pose=p)))["ranges"]),
-        compiler_options=FAST_COMPILE)(poses)
+        pipeline_state=first.pipeline_state._replace(pose=p)))["ranges"]))(poses)
     jump = np.ptp(np.asarray(scan)[:, env.sparse], axis=0).max()
     goal = np.asarray(first.pipeline_state.goal)
     heading = math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2]

@@ -10,48 +10,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import Env, State
+from brax.envs.base import State
 
+import envs
 from lt_sac.config import make_config
 from lt_sac.policy import deterministic_action
 from lt_sac.sac import critic_apply, gaussian_agent, sac_init, sac_update
 from lt_sac.trainer import _transition, make_train, make_trainer
+from conftest import Bandit
 
-A_STAR = np.array([0.5, -0.3])
-FAST_COMPILE = {"xla_backend_optimization_level": 0}  # a third of the compile time, same maths
+BANDIT = Bandit()
 
-
-class Bandit(Env):
-    """One-step bandit; ``truncate=True`` ends every step by a timeout instead."""
-
-    def __init__(self, truncate: bool = False):
-        self.truncate = truncate
-
-    def reset(self, rng):
-        z = jnp.zeros(())
-        return State(pipeline_state=None, obs=jnp.ones(1), reward=z, done=z, metrics={},
-                     info={"truncation": z})
-
-    def step(self, state, action):
-        reward = -jnp.sum(jnp.square(action - jnp.asarray(A_STAR, jnp.float32)))
-        return state.replace(reward=reward, done=jnp.ones(()),
-                             info={"truncation": jnp.full((), float(self.truncate))})
-
-    @property
-    def observation_size(self):
-        return 1
-
-    @property
-    def action_size(self):
-        return 2
-
-    @property
-    def backend(self):
-        return "jax"
-
-
-def _reward(a):
-    return -np.sum((np.asarray(a) - A_STAR) ** 2, axis=-1)
 
 
 CONFIG = dict(hidden=(32, 32), num_envs=4, batch_size=64, buffer_size=4096, learning_starts=256,
@@ -61,7 +30,7 @@ CONFIG = dict(hidden=(32, 32), num_envs=4, batch_size=64, buffer_size=4096, lear
 @pytest.fixture(scope="module")
 def bandit_run():
     config = make_config(**CONFIG)
-    train = jax.jit(make_train(config, Bandit()), compiler_options=FAST_COMPILE)
+    train = jax.jit(make_train(config, BANDIT))
     return config, train(jax.random.PRNGKey(0))
 
 
@@ -69,7 +38,7 @@ def test_bandit_learns_the_optimal_action(bandit_run):
     config, (state, metrics) = bandit_run
     assert metrics["critic_loss"].shape == (config.num_chunks,)
     action = np.asarray(deterministic_action(state.params.actor, jnp.ones(1)))
-    np.testing.assert_allclose(action, A_STAR, atol=0.05)
+    np.testing.assert_allclose(action, BANDIT.target, atol=0.05)
     # The temperature falls while the entropy is above its target -dim(A) = -2, and the entropy
     # falls towards it.
     entropy = np.asarray(metrics["entropy"])
@@ -83,11 +52,11 @@ def test_bandit_learns_the_optimal_action(bandit_run):
 def test_bandit_critic_learns_the_reward(bandit_run):
     _, (state, _) = bandit_run
     # Q(s, a*) = r(a*) = 0 exactly in expectation; both twins, and the Polyak targets too.
-    actions = np.array([A_STAR, [0.3, -0.1], [0.0, 0.0], [0.7, -0.5]])
+    actions = np.array([BANDIT.target, [0.3, -0.1], [0.0, 0.0], [0.7, -0.5]])
     obs = jnp.ones((len(actions), 1))
     q = np.asarray(critic_apply(state.params.critic, obs, jnp.asarray(actions, jnp.float32)))
     np.testing.assert_allclose(q[:, 0], 0.0, atol=0.02)
-    np.testing.assert_allclose(q, np.broadcast_to(_reward(actions), q.shape), atol=0.04)
+    np.testing.assert_allclose(q, np.broadcast_to(BANDIT.value(actions), q.shape), atol=0.04)
     q_target = np.asarray(critic_apply(state.params.target_critic, obs[:1],
                                        jnp.asarray(actions[:1], jnp.float32)))
     np.testing.assert_allclose(q_target, 0.0, atol=0.05)
@@ -100,10 +69,10 @@ def test_truncated_transitions_never_train_the_critic():
     config = make_config(**{**CONFIG, "total_steps": 256 + 4 * 50, "chunk_iterations": 50})
     trainer = make_trainer(config, Bandit(truncate=True))
     hyper = config.hyper()
-    state0 = jax.jit(trainer.init, compiler_options=FAST_COMPILE)(jax.random.PRNGKey(1), hyper)
+    state0 = jax.jit(trainer.init)(jax.random.PRNGKey(1), hyper)
     assert float(jnp.min(state0.buffer.data["truncated"][: int(state0.buffer.size)])) == 1.0
     assert float(jnp.max(state0.buffer.data["terminated"])) == 0.0
-    state, metrics = jax.jit(trainer.chunk, compiler_options=FAST_COMPILE)(state0, hyper)
+    state, metrics = jax.jit(trainer.chunk)(state0, hyper)
     assert float(metrics["critic_loss"]) == 0.0
     for a, b in zip(jax.tree_util.tree_leaves(state.params.critic),
                     jax.tree_util.tree_leaves(state0.params.critic)):
@@ -140,12 +109,10 @@ def test_transition_splits_done_into_terminated_and_truncated():
 
 
 def test_nav_env_timeout_is_a_truncation():
-    import envs
-
     env = envs.make("a", time_limit=1.0, episode_pairs=64)  # 5 steps at dt = 0.2
     assert env.config.max_steps == 5
-    reset = jax.jit(env.reset, compiler_options=FAST_COMPILE)
-    step = jax.jit(env.step, compiler_options=FAST_COMPILE)
+    reset = jax.jit(env.reset)
+    step = jax.jit(env.step)
     state = reset(jax.random.PRNGKey(0))
     still = jnp.array([-1.0, 0.0])  # v = 0, w = 0: the robot stands still, nothing ends early
     for k in range(5):
@@ -175,8 +142,7 @@ def sac_setup():
             lambda x: x * 1.3 + 0.05, params.target_critic)), opt
 
     params, opt = init(jax.random.PRNGKey(0))
-    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -float(ACT)),
-                     compiler_options=FAST_COMPILE)
+    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -float(ACT)))
     return params, opt, update, hyper, agent
 
 
@@ -278,8 +244,7 @@ def test_nstep_target_discounts_the_bootstrap_by_gamma_to_the_steps(sac_setup):
 def gated_update(sac_setup):
     _, _, _, hyper, agent = sac_setup
     return jax.jit(lambda p, o, b, k, flag: sac_update(p, o, b, k, hyper, agent, -float(ACT),
-                                                       update_actor=flag),
-                   compiler_options=FAST_COMPILE)
+                                                       update_actor=flag))
 
 
 def test_skipped_actor_step_leaves_actor_and_temperature_exactly(sac_setup, gated_update):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import envs
+from envs.freespace import shortest_path_lengths
 from lt_sac.config import make_config
 from lt_sac.evaluation import evaluate_run, path_length, summarize_trials, table_rows
 from lt_sac.recording import read
@@ -107,8 +108,6 @@ def _go_to_goal(params, obs, hyper):
 
 
 def test_spl_is_one_for_straight_paths_in_an_empty_arena(empty_env):
-    from envs.freespace import shortest_path_lengths
-
     result = jax.tree_util.tree_map(np.asarray, jax.jit(
         lambda k: run_trials(empty_env, Policy(_go_to_goal, None), k, trials=32, max_steps=500))(jax.random.PRNGKey(0)))
     assert (result["outcome"] == envs.SUCCESS).all()

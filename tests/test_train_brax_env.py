@@ -13,7 +13,6 @@ from brax.envs import get_environment
 from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper
 
 from lt_sac import make_config, make_train, make_trainer
-from conftest import FAST_COMPILE
 
 EPISODE = 200
 """Steps per episode (the time limit): the best return is 200 (+1 per upright step)."""
@@ -40,10 +39,10 @@ def test_make_train_learns_brax_inverted_pendulum():
                          chunk_iterations=500)
     trainer = make_trainer(config, env)
     hyper = config.hyper()
-    state, metrics = jax.jit(make_train(config, env), compiler_options=FAST_COMPILE)(
+    state, metrics = jax.jit(make_train(config, env))(
         jax.random.PRNGKey(0))
     score = jax.jit(lambda actor, key: _first_episode_returns(
-        env, lambda obs: trainer.agent.act(actor, obs, hyper), key), compiler_options=FAST_COMPILE)
+        env, lambda obs: trainer.agent.act(actor, obs, hyper), key))
     untrained = score(trainer.agent.init(jax.random.PRNGKey(42)), jax.random.PRNGKey(7))
     trained = score(state.params.actor, jax.random.PRNGKey(7))
     assert int(metrics["episodes"].sum()) > 0  # episodes ended and were counted

@@ -4,9 +4,8 @@ Compiles are the cost here, so they are shared: one subprocess (two forced host 
 first and left running in the background while this process compiles) runs the CLI's
 ``train_run`` three times on a tiny 4-run sweep: once uninterrupted, once stopped after its first
 chunk and once resumed. This process runs the same sweep with ``jax.vmap(make_train(config))`` on
-one CPU device, and two of its runs one at a time. Everything here compiles at XLA's backend
-optimisation level 0 (``FAST_COMPILE``; the subprocess through XLA_FLAGS): the same maths, about a
-third of the compile time, slower code that these short runs do not notice.
+one CPU device, and two of its runs one at a time. Everything here compiles at XLA's
+backend optimisation level 0 (``conftest``; the subprocess inherits its XLA_FLAGS).
 """
 import json
 import math
@@ -20,7 +19,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import Env, State
 
 import envs
 import lt_sac.sweep
@@ -31,7 +29,7 @@ from lt_sac.sac import Hyper
 from lt_sac.sweep import sweep_runs
 from lt_sac.trainer import make_train, make_trainer
 from lt_sac.training_loop import train_run
-from conftest import FAST_COMPILE
+from conftest import Bandit
 
 REPO = Path(__file__).resolve().parents[1]
 # 3 chunks of 25 iterations after 16 prefill iterations, 4 envs, 16-wide nets: a few seconds of
@@ -129,8 +127,8 @@ def sweep(two_devices):
     runs, keys, hyper = _sweep_inputs(config)
     with jax.default_device(jax.devices("cpu")[0]):
         train = make_train(config)
-        batched = jax.jit(jax.vmap(train), compiler_options=FAST_COMPILE)(keys, hyper)
-        one = jax.jit(train, compiler_options=FAST_COMPILE)
+        batched = jax.jit(jax.vmap(train))(keys, hyper)
+        one = jax.jit(train)
         singles = {i: one(keys[i], jax.tree_util.tree_map(lambda x: x[i], hyper)) for i in (1, 2)}
     return config, runs, jax.device_get(batched), jax.device_get(singles)
 
@@ -250,33 +248,8 @@ def test_resume_equals_an_uninterrupted_run(two_devices):
 
 
 # ------------------------------------------------------------------------------ NaN
-class NanBandit(Env):
-    """A one-step bandit whose reward turns NaN after ``nan_after`` steps of each env."""
-
-    def __init__(self, nan_after: int):
-        self.nan_after = nan_after
-
-    def reset(self, rng):
-        z = jnp.zeros(())
-        return State(pipeline_state=jnp.zeros((), jnp.int32), obs=jnp.ones(1), reward=z, done=z,
-                     metrics={}, info={"truncation": z})
-
-    def step(self, state, action):
-        n = state.pipeline_state + 1
-        reward = jnp.where(n > self.nan_after, jnp.nan, -jnp.sum(jnp.square(action - 0.5)))
-        return state.replace(pipeline_state=n, reward=reward, done=jnp.ones(()))
-
-    @property
-    def observation_size(self):
-        return 1
-
-    @property
-    def action_size(self):
-        return 2
-
-    @property
-    def backend(self):
-        return "jax"
+NAN_BANDIT = Bandit((0.5, 0.5), nan_after=17)
+"""A bandit whose rewards turn NaN after 17 steps of each env."""
 
 
 @pytest.mark.slow
@@ -287,7 +260,7 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, mon
     assert config.prefill_iterations == 4 and config.num_chunks == 3
     # Chunk 0 covers env steps 5-14 of each env, chunk 1 steps 15-24: NaN rewards from step 18.
     real = make_trainer
-    monkeypatch.setattr(lt_sac.sweep, "make_trainer", lambda c, *a, **kw: real(c, NanBandit(17)))
+    monkeypatch.setattr(lt_sac.sweep, "make_trainer", lambda c, *a, **kw: real(c, NAN_BANDIT))
     summary = train_run(config, {}, tmp_path, progress=False).summary
     assert summary["status"] == "nan"
     assert "critic_loss" in summary["message"] and "chunk 1" in summary["message"]
@@ -295,7 +268,7 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, mon
     assert json.loads((tmp_path / "summary.json").read_text())["status"] == "nan"
     lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["chunk"] for x in lines] == [0]
-    template = jax.eval_shape(jax.vmap(real(config, NanBandit(17)).init),
+    template = jax.eval_shape(jax.vmap(real(config, NAN_BANDIT).init),
                               jnp.stack([jax.random.PRNGKey(0)]), jax.tree_util.tree_map(
                                   lambda x: x[None], config.hyper()))
     state, meta = load_checkpoint(tmp_path / "checkpoint.npz", template)
@@ -314,11 +287,9 @@ def test_a_short_run_on_scenario_a_learns():
     assert config.num_chunks * config.chunk_iterations == 1_000
     trainer = make_trainer(config)
     hyper = config.hyper()
-    state, metrics = jax.jit(make_train(config, trainer.env), compiler_options=FAST_COMPILE)(
-        jax.random.PRNGKey(0))
+    state, metrics = jax.jit(make_train(config, trainer.env))(jax.random.PRNGKey(0))
     evaluate = jax.jit(lambda actor, key: run_trials(trainer.env, Policy(trainer.agent.act, actor, hyper),
-                                                     key, trials=100),
-                       compiler_options=FAST_COMPILE)
+                                                     key, trials=100))
     untrained = evaluate(trainer.agent.init(jax.random.PRNGKey(42)), jax.random.PRNGKey(7))
     trained = evaluate(state.params.actor, jax.random.PRNGKey(7))
     success_before = float(np.mean(np.asarray(untrained["outcome"]) == envs.SUCCESS))
