@@ -20,9 +20,7 @@ from lt_sac.policy import deterministic_action
 from lt_sac.runfolder import (CHECKPOINT, CONFIG, SavedConfig, load_pretrained, read_config,
                               with_source, write_config)
 from lt_sac.trainer import make_trainer
-
-TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buffer_size=2_000,
-            learning_starts=64, eval_trials=4, eval_every=0, record_episodes=0)
+from conftest import TINY
 
 
 def _source(tmp_path_factory, algo):
