@@ -13,7 +13,8 @@ after every chunk:
   progress, collision -10);
 - ``best``: the combination that won (``RECIPE`` below, also the ``recipe`` preset of
   ``lt_sac.config``), and on top of it, one at a time: layer normalisation, ``experiments.best``'s
-  schedule (gamma 0.995, learning rate decayed to 5%), observation normalisation.
+  schedule (gamma 0.995, learning rate decayed to 5%), observation normalisation, and a scan
+  history of 3 (the movers of (f) have a velocity that one scan cannot show).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -26,7 +27,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 36 cells, ~1.5 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 39 cells, ~1.7 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
@@ -77,6 +78,7 @@ VARIANTS = {
                        REWARD),
     "best-schedule": ("best + gamma 0.995, lr to 5%", RECIPE + SCHEDULE, REWARD),
     "best-obsnorm": ("best + observation normalisation", RECIPE + (("obs_norm", True),), REWARD),
+    "best-history": ("best + the last 3 scans", RECIPE, REWARD + (("history", 3),)),
 }
 QUICK_VARIANTS = ("fast", "delay2", "best")
 """The quick budget (CI) checks that the table is produced, on (a) with three variants."""
