@@ -94,9 +94,10 @@ def final_return(episodes: np.ndarray, returns: np.ndarray, tail: float = 0.1) -
 
 
 def path_length(run: dict) -> float:
-    """L of one run of an ``evaluate_run`` report (the rule of the module docstring)."""
-    path = (run.get("path_test") or {}).get("path_length", float("nan"))
-    return path if np.isfinite(path) else run["success_test"]["path_length"]
+    """L of one run of an ``evaluate_run`` report (the rule of the module docstring); a report
+    read back from its strict JSON file holds None where it held NaN."""
+    path = (run.get("path_test") or {}).get("path_length")
+    return path if path is not None and np.isfinite(path) else run["success_test"]["path_length"]
 
 
 def load_run(run_dir: str | Path, trials: int = 100, env: tuple = (),

@@ -13,6 +13,7 @@ from envs.freespace import shortest_path_lengths
 from lt_sac.config import make_config
 from lt_sac.evaluation import evaluate_run, path_length, summarize_trials, table_rows
 from lt_sac.recording import read
+from lt_sac.runfolder import strict_json
 from lt_sac.rollout import Policy, run_trials
 from lt_sac.sweep import Sweep
 from lt_sac.scoring import (convergence_episode, mean_ci95, spl, student_t_quantile, uem,
@@ -208,6 +209,8 @@ def test_one_rule_for_l_in_the_table_and_the_uem():
     no_success = {"path_test": {"path_length": float("nan")}, "success_test": {"path_length": 4.0}}
     not_run = {"path_test": None, "success_test": {"path_length": 4.5}}
     assert [path_length(r) for r in (with_path, no_success, not_run)] == [3.0, 4.0, 4.5]
+    read_back = json.loads(json.dumps(strict_json(no_success)))  # as an evaluation file holds it
+    assert read_back["path_test"]["path_length"] is None and path_length(read_back) == 4.0
     run = {**no_success, "convergence_episode": 10.0, "final_return": 2.0, "uem": 0.0}
     run["success_test"].update(success=0.5, spl=0.4)
     row = table_rows([{"scenario": "a", "algo": "sac", "runs": [run]}])[0]
