@@ -265,16 +265,16 @@ ALGO_ENV = {
 INHERIT_OBSERVATION = ("ft-sac", "f-sac", "zero-shot", "residual")
 """Algorithms that see what their pretrained run saw (its observation options)."""
 
+FAST = dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=100_000,
+            updates_per_iteration=1, learning_starts=2_000, total_steps=200_000,
+            chunk_iterations=500)
+"""[M] see README "Presets": the quickest configuration found to 0.9 success on (a)."""
+
 PRESETS: dict[str, dict[str, Any]] = {
-    # [M] see README "Presets": the quickest configuration found to 0.9 success on (a).
-    "fast": dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=100_000,
-                 updates_per_iteration=1, learning_starts=2_000, total_steps=200_000,
-                 chunk_iterations=500),
+    "fast": FAST,
     # [M] see README "Recipe" (experiments/recipe.py): fast's networks, envs, update-to-data
     # ratio and schedule, with 3-step returns (and the reward of PRESET_ENV["recipe"]).
-    "recipe": dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=100_000,
-                   updates_per_iteration=1, learning_starts=2_000, total_steps=200_000,
-                   chunk_iterations=500, n_step=3),
+    "recipe": dict(FAST, n_step=3),
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
                   updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
