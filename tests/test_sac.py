@@ -197,6 +197,19 @@ def test_terminal_target_is_the_reward(sac_setup):
     assert float(diag2["critic_loss"]) == pytest.approx(float(diag["critic_loss"]), rel=1e-6)
 
 
+def _soft_td_loss(params, agent, hyper, batch, key, discount):
+    """The critic loss of a non-terminal ``batch`` in NumPy: sum over the twins of the mean
+    squared error to y = r + discount (min Q'(s', a') - alpha log pi(a'|s')), a' drawn as the
+    update draws it from ``key``; ``discount`` a scalar or one per transition."""
+    k_next, _ = jax.random.split(key)
+    a_next, logp_next = jax.jit(agent.sample)(params.actor, batch["next_obs"], k_next, hyper)
+    q_next = np.min(np.asarray(q_of(params.target_critic, batch["next_obs"], a_next)), axis=0)
+    alpha = float(np.exp(params.log_alpha))
+    y = np.asarray(batch["reward"]) + discount * (q_next - alpha * np.asarray(logp_next))
+    q = np.asarray(q_of(params.critic, batch["obs"], batch["action"]))
+    return np.mean(np.sum((q - y[None]) ** 2, axis=0))
+
+
 def test_nonterminal_target_bootstraps_with_the_soft_value(sac_setup):
     """Neither terminated nor truncated (a mid-episode step, or a timeout whose s' is still the
     same episode): y = r + gamma (min Q'(s', a') - alpha log pi(a'|s'))."""
@@ -204,13 +217,7 @@ def test_nonterminal_target_bootstraps_with_the_soft_value(sac_setup):
     batch = _batch(jax.random.PRNGKey(8), 16, np.zeros(16), np.zeros(16))
     key = jax.random.PRNGKey(9)
     _, _, diag = update(params, opt, batch, key)
-    k_next, _ = jax.random.split(key)
-    a_next, logp_next = jax.jit(agent.sample)(params.actor, batch["next_obs"], k_next, hyper)
-    q_next = np.min(np.asarray(q_of(params.target_critic, batch["next_obs"], a_next)), axis=0)
-    alpha = float(np.exp(params.log_alpha))
-    y = np.asarray(batch["reward"]) + 0.9 * (q_next - alpha * np.asarray(logp_next))
-    q = np.asarray(q_of(params.critic, batch["obs"], batch["action"]))
-    expected = np.mean(np.sum((q - y[None]) ** 2, axis=0))
+    expected = _soft_td_loss(params, agent, hyper, batch, key, discount=0.9)
     assert float(diag["critic_loss"]) == pytest.approx(expected, rel=1e-5)
     # Marking the same batch terminal changes the loss: the bootstrap is really there.
     terminal = dict(batch, terminated=jnp.ones(16))
@@ -225,14 +232,8 @@ def test_nstep_target_discounts_the_bootstrap_by_gamma_to_the_steps(sac_setup):
     batch = dict(_batch(jax.random.PRNGKey(10), 16, np.zeros(16), np.zeros(16)), steps=steps)
     key = jax.random.PRNGKey(11)
     _, _, diag = update(params, opt, batch, key)
-    k_next, _ = jax.random.split(key)
-    a_next, logp_next = jax.jit(agent.sample)(params.actor, batch["next_obs"], k_next, hyper)
-    q_next = np.min(np.asarray(q_of(params.target_critic, batch["next_obs"], a_next)), axis=0)
-    alpha = float(np.exp(params.log_alpha))
-    y = np.asarray(batch["reward"]) + 0.9 ** np.asarray(steps) * (q_next - alpha * np.asarray(logp_next))
-    q = np.asarray(q_of(params.critic, batch["obs"], batch["action"]))
-    assert float(diag["critic_loss"]) == pytest.approx(np.mean(np.sum((q - y[None]) ** 2, axis=0)),
-                                                       rel=1e-5)
+    expected = _soft_td_loss(params, agent, hyper, batch, key, discount=0.9 ** np.asarray(steps))
+    assert float(diag["critic_loss"]) == pytest.approx(expected, rel=1e-5)
     # steps = 1 everywhere is the one-step update.
     ones = dict(batch, steps=jnp.ones(16))
     plain = {k: v for k, v in batch.items() if k != "steps"}
