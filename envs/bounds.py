@@ -28,9 +28,12 @@ below 360 ulp (2e-5)."""
 
 def observation_bounds(nav: NavEnv) -> tuple[np.ndarray, np.ndarray]:
     """(low, high), each float32 (observation_size,), for ``nav``'s observation."""
-    cfg = nav.config
-    w = np.inf if cfg.motor_noise > 0 or cfg.accel_limits is not None else 1.0
-    scan = nav.observation_size - TAIL
-    low = np.concatenate([np.zeros(scan), [-1.0, 0.0, 0.0, -w]]).astype(np.float32)
-    high = np.concatenate([np.full(scan, 1.0 + ROUNDING), [1.0, 1.0, 1.0, w]]).astype(np.float32)
+    spec = nav.fidelity_spec
+    w = np.inf if spec.on("motor_noise") or spec.on("accel") else 1.0
+    actions = 2 * nav.observer.actions
+    scan = nav.observation_size - TAIL - actions
+    low = np.concatenate([np.zeros(scan), np.full(actions, -1.0),
+                          [-1.0, 0.0, 0.0, -w]]).astype(np.float32)
+    high = np.concatenate([np.full(scan, 1.0 + ROUNDING), np.ones(actions),
+                           [1.0, 1.0, 1.0, w]]).astype(np.float32)
     return low, high

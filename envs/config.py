@@ -10,7 +10,7 @@ import dataclasses
 import math
 from typing import Optional
 
-from envs import observation, reward, scenarios
+from envs import fidelity, observation, reward, scenarios, worlds
 
 OUTCOMES = ("running", "success", "collision_static", "collision_moving", "timeout", "stagnation")
 """Episode outcome codes, ``info["outcome"]`` indexes this tuple (0 while the episode runs)."""
@@ -31,6 +31,9 @@ class EnvConfig:
     """[O] explicit BIOM regions ((lo, hi) degrees, ...) instead of ``regions``."""
     history: int = 1
     """[O] scans stacked in the observation (1 = the paper)."""
+    action_history: int = 0
+    """[O] past commanded actions in the observation, newest first (0 = the paper; with latency
+    they are the commands not yet executed; envs.observation)."""
     obs_beams: Optional[int] = None
     """[P] sparse beams the policy sees; None: 41 for raw (a 45-d state, Table 1), 60 for BIOM [O]."""
     reward: str = "plain"
@@ -55,6 +58,8 @@ class EnvConfig:
     range_min: float = 0.12  # [T] LDS-01, m
     range_max: float = 3.5  # [T][P] m
     lidar_noise: float = 0.0  # [D] Gaussian sigma (m); 0.01 is the LDS-01's accuracy
+    dropout: float = 0.0
+    """[O] probability that a beam returns nothing, read as range_max (envs.fidelity)."""
     dt: float = 0.2  # [D] control period, s (the LDS-01's 5 Hz scan)
     time_limit: float = 100.0  # [D] s per episode (500 steps at dt = 0.2)
     goal_radius: float = 0.2  # [D] m
@@ -73,13 +78,25 @@ class EnvConfig:
     w_max: float = 2.84  # [T] rad/s
     wheel_coupling: bool = False  # [D] |v| + 0.08 |w| <= v_max
     accel_limits: Optional[tuple] = None  # [O] (m/s^2, rad/s^2), e.g. (0.5, 3.2); None: none
-    latency: bool = False  # [D] execute the previous step's action
+    latency: int = 0
+    """[D] control steps between an action and its execution (True = 1: the previous step's)."""
     motor_noise: float = 0.0  # [O] relative sigma of (v, w)
+    randomize: tuple = ()
+    """[O] per-episode domain randomisation, ((name, lo, hi), ...) with name in lidar_noise,
+    dropout, latency, motor_noise, coupling, accel: each episode draws that value uniformly from
+    [lo, hi] instead of the static option's (envs.fidelity)."""
     random_circles: int = 3  # [O] static circles of a 'random' layout
     random_boxes: int = 3  # [O] static boxes of a 'random' layout
     random_movers: int = 2  # [O] movers of a 'random' layout
+    worlds: str = "open"
+    """[O] families of the 'random' pool (envs.worlds): open, walls, rooms, deadends, movers, or
+    several joined by ',' (layouts cycle through them)."""
+    difficulty: float = 0.5  # [O] in [0, 1]: gap widths, wall, trap and mover counts (envs.worlds)
     random_layouts: int = 32  # [O] size of the 'random' pool
     layout_seed: int = 0  # [O] NumPy seed of the 'random' pool
+    weighted_scenes: bool = False
+    """[O] resets draw the scene from ``SimState.scene_cdf`` (what a curriculum writes,
+    lt_sac.curriculum) instead of uniformly."""
     episode_pairs: int = 1024  # [O] (start, goal) pairs per scene drawn at make time
     pair_seed: int = 0  # [O] NumPy seed of the pairs
     slots: Optional[tuple] = None
@@ -91,6 +108,10 @@ class EnvConfig:
             if name not in scenarios.NAMES + ("random",):
                 raise ValueError(f"scenario {name!r} is unknown; allowed: "
                                  f"{', '.join(scenarios.NAMES)}, random, or several joined by ','")
+        for name in self.world_families:
+            _choice("worlds", name, worlds.NAMES)
+        if not 0 <= self.difficulty <= 1:
+            raise ValueError(f"difficulty = {self.difficulty} must be in [0, 1]")
         _choice("observation", self.observation, observation.MODES)
         _choice("regions", self.regions, ("auto", "static", "dynamic"))
         _choice("reward", self.reward, reward.MODES)
@@ -103,11 +124,15 @@ class EnvConfig:
                      "w_max", "fov"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
-        for name in ("lidar_noise", "motor_noise", "range_min", "start_clearance",
+        for name in ("lidar_noise", "motor_noise", "latency", "action_history", "range_min", "start_clearance",
                      "mover_clearance", "min_goal_distance", "random_circles", "random_boxes",
                      "random_movers"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be >= 0")
+        if not 0 <= self.dropout <= 1:
+            raise ValueError(f"dropout = {self.dropout} must be in [0, 1]")
+        if int(self.latency) != self.latency:
+            raise ValueError(f"latency = {self.latency} must be whole control steps")
         if self.fov > 2 * math.pi + 1e-9:
             raise ValueError(f"fov = {self.fov} must be <= 2 pi")
         if not self.range_min < self.range_max:
@@ -121,10 +146,15 @@ class EnvConfig:
             raise ValueError(f"accel_limits = {self.accel_limits} must be two positive numbers or None")
         if self.slots is not None and (len(self.slots) != 4 or min(self.slots) < 1):
             raise ValueError(f"slots = {self.slots} must be four positive integers or None")
+        self.fidelity_spec()
 
     @property
     def scenario_names(self) -> tuple[str, ...]:
         return tuple(s.strip() for s in self.scenario.split(","))
+
+    @property
+    def world_families(self) -> tuple[str, ...]:
+        return tuple(s.strip() for s in self.worlds.split(","))
 
     @property
     def sparse_beams(self) -> int:
@@ -133,6 +163,10 @@ class EnvConfig:
     @property
     def max_steps(self) -> int:
         return int(round(self.time_limit / self.dt))
+
+    def fidelity_spec(self) -> fidelity.Spec:
+        """The static ranges of the per-episode fidelity (``envs.fidelity``)."""
+        return fidelity.spec_of(self)
 
     @property
     def uses_stagnation(self) -> bool:

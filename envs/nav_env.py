@@ -15,18 +15,19 @@ costs a gather and ``M x 8`` mover positions, far less than the scan.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from envs.brax_api import Env, State
 
-from envs import lidar, observation, reward, robot
+from envs import fidelity, lidar, observation, reward, robot
 from envs.config import EnvConfig
 from envs.scene import Movers, Scene, Slots, build_scene, mover_clearance, mover_positions, \
     slots_of, stack_scenes, static_clearance
-from envs.scenarios import episode_pairs, load_specs, random_specs
+from envs.scenarios import episode_pairs, load_specs
+from envs.worlds import random_specs
 
 PHASE_CANDIDATES = 8
 PHASE_TABLE = 256
@@ -42,8 +43,11 @@ class SimState(NamedTuple):
     pose: jnp.ndarray  # (3,) x m, y m, yaw rad
     goal: jnp.ndarray  # (2,) m
     vel: jnp.ndarray  # (2,) executed v m/s, w rad/s of the last period
-    pending: jnp.ndarray  # (2,) the action waiting one step (latency option)
+    pending: jnp.ndarray  # (K, 2) the last K actions, newest first (latency, action_history; K >= 1)
+    fidelity: fidelity.Fidelity  # this episode's sensor and actuator imperfections
     scene_id: jnp.ndarray  # () int32, index of this episode's scene in ``NavEnv.scenes``
+    scene_cdf: jnp.ndarray  # (S,) cumulative probabilities resets draw scenes from (weighted_scenes;
+    # a curriculum writes them, lt_sac.curriculum), else (0,): uniform
     mover_offset: jnp.ndarray  # (M,) m, this episode's arc offsets
     step: jnp.ndarray  # () int32, steps taken in this episode
     distance: jnp.ndarray  # () m to the goal
@@ -71,9 +75,9 @@ class NavEnv(Env):
         specs = []
         for name in cfg.scenario_names:
             if name == "random":
-                specs += random_specs(cfg.random_layouts, cfg.random_circles, cfg.random_boxes,
-                                      cfg.random_movers, cfg.layout_seed, cfg.robot_radius,
-                                      cfg.start_clearance)
+                specs += random_specs(cfg.random_layouts, cfg.world_families, cfg.difficulty,
+                                      (cfg.random_circles, cfg.random_boxes, cfg.random_movers),
+                                      cfg.layout_seed, cfg.robot_radius, cfg.start_clearance)
             else:
                 specs.append(all_specs[name])
         self.specs = specs
@@ -97,8 +101,9 @@ class NavEnv(Env):
         self._sparse_dirs = tuple(d[self.sparse] for d in self._full_dirs)
         layout = cfg.regions if cfg.regions != "auto" else ("dynamic" if self.has_movers else "static")
         self.observer = observation.make_observer(cfg.observation, angles[self.sparse], layout,
-                                                  cfg.region_edges, cfg.history)
+                                                  cfg.region_edges, cfg.history, cfg.action_history)
         self.reward_params = cfg.reward_params()
+        self.fidelity_spec = cfg.fidelity_spec()
         self.diagonal = float(2 * np.sqrt(2) * self.scenes.half[0])
 
     # ----------------------------------------------------------------------------------- brax API
@@ -115,12 +120,19 @@ class NavEnv(Env):
         return "jax"
 
     def reset(self, rng: jax.Array) -> State:
+        return self.reset_in(rng, None)
+
+    def reset_in(self, rng: jax.Array, scene_id: Optional[jnp.ndarray]) -> State:
+        """``reset`` with its first episode in scene ``scene_id`` of the pool (None: drawn as every
+        episode's is); later episodes draw theirs."""
         key, k_episode = jax.random.split(rng)
-        sim, centres = self._new_episode(k_episode, key, jnp.zeros((), jnp.int32))
+        sim, centres = self._new_episode(k_episode, key, jnp.zeros((), jnp.int32),
+                                         self._uniform_cdf(), scene_id)
         sim, obs = self._observe(sim, centres, jnp.ones((), bool), None)
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=sim, obs=obs, reward=zero, done=zero,
-                     metrics={k: zero for k in METRIC_KEYS}, info=self._info(zero, zero, 0, zero, 0))
+                     metrics={k: zero for k in METRIC_KEYS},
+                     info=self._info(zero, zero, 0, zero, 0, sim.scene_id))
 
     def step(self, state: State, action: jax.Array, auto_reset: bool = True) -> State:
         """One control period. ``auto_reset=False`` (a Python bool, static) keeps a finished
@@ -131,10 +143,13 @@ class NavEnv(Env):
         key, k_episode = jax.random.split(sim.key)
         k_motor, k_noise = jax.random.fold_in(k_episode, 1), jax.random.fold_in(k_episode, 2)
         act = robot.sanitize_action(jnp.asarray(action, jnp.float32))
-        command, pending = (sim.pending, act) if cfg.latency else (act, sim.pending)
-        vel = robot.apply_actuators(robot.action_to_velocity(command, cfg.v_max, cfg.w_max),
-                                    sim.vel, k_motor, cfg.dt, cfg.v_max, cfg.wheel_coupling,
-                                    cfg.accel_limits, cfg.motor_noise)
+        spec, fid = self.fidelity_spec, sim.fidelity
+        command, pending = fidelity.delay(sim.pending, act, fid.latency, spec)
+        vel = robot.apply_actuators(
+            robot.action_to_velocity(command, cfg.v_max, cfg.w_max), sim.vel, k_motor, cfg.dt,
+            cfg.v_max, fid.coupling if spec.on("coupling") else False,
+            fid.accel if spec.on("accel") else None,
+            fid.motor_noise if spec.on("motor_noise") else 0.0)
         pose = robot.integrate(sim.pose, vel, cfg.dt)
         step = sim.step + 1
         centres = mover_positions(scene.movers, sim.mover_offset, step * cfg.dt)
@@ -145,7 +160,7 @@ class NavEnv(Env):
         else:
             scan = lidar.cast_rays(scene, centres, pose, *self._sparse_dirs, cfg.range_min,
                                    cfg.range_max)
-            collided = jnp.min(self._noisy(k_noise, scan)) < cfg.collision_range
+            collided = jnp.min(self._noisy(k_noise, scan, sim.fidelity)) < cfg.collision_range
         by_mover = collided & (d_mover < d_static)
 
         distance = jnp.linalg.norm(sim.goal - pose[:2])
@@ -170,7 +185,7 @@ class NavEnv(Env):
         stepped = sim._replace(pose=pose, vel=vel, pending=pending, step=step, distance=distance,
                                stuck=stuck_count, episode_return=sim.episode_return + rew, key=key)
         if auto_reset:
-            fresh, fresh_centres = self._new_episode(k_episode, key, sim.episode + 1)
+            fresh, fresh_centres = self._new_episode(k_episode, key, sim.episode + 1, sim.scene_cdf)
             next_sim, new_episode = _tree_where(done, fresh, stepped), done
             next_centres = jnp.where(done, fresh_centres, centres)
         else:
@@ -184,7 +199,7 @@ class NavEnv(Env):
                        clearance=(jnp.minimum(d_static, d_mover) - cfg.robot_radius).astype(f32),
                        angular_velocity=vel[1].astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
-                          stepped.episode_return.astype(f32), step)
+                          stepped.episode_return.astype(f32), step, sim.scene_id)
         # Keep keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) store in info/metrics.
         return State(pipeline_state=next_sim, obs=obs, reward=rew.astype(f32),
                      done=done.astype(f32), metrics={**state.metrics, **metrics},
@@ -201,25 +216,40 @@ class NavEnv(Env):
 
     # ----------------------------------------------------------------------------------- internals
     @staticmethod
-    def _info(terminated, truncated, outcome, episode_return, episode_length) -> dict:
+    def _info(terminated, truncated, outcome, episode_return, episode_length, scene_id) -> dict:
+        """``episode_scene``: the scene of the episode the step belongs to (the finished one's
+        when ``done``), for per-scene counts."""
         return {"terminated": terminated, "truncation": truncated,
                 "outcome": jnp.asarray(outcome, jnp.int32),
                 "episode_return": episode_return,
-                "episode_length": jnp.asarray(episode_length, jnp.int32)}
+                "episode_length": jnp.asarray(episode_length, jnp.int32),
+                "episode_scene": jnp.asarray(scene_id, jnp.int32)}
 
-    def _noisy(self, key, scan):
-        cfg = self.config
-        if cfg.lidar_noise == 0.0 or key is None:
+    def _uniform_cdf(self) -> jnp.ndarray:
+        n_scenes = self.pairs.shape[0] if self.config.weighted_scenes else 0
+        return (jnp.arange(n_scenes) + 1.0) / max(n_scenes, 1)
+
+    def _noisy(self, key, scan, fid: fidelity.Fidelity):
+        """``scan`` with the episode's noise and dropouts (none for ``key`` None: a reset)."""
+        if key is None:
             return scan
-        return lidar.add_range_noise(key, scan, cfg.lidar_noise, cfg.range_min, cfg.range_max)
+        cfg = self.config
+        return fidelity.corrupt_scan(key, scan, fid, self.fidelity_spec, cfg.range_min, cfg.range_max)
 
-    def _new_episode(self, key: jax.Array, sim_key: jax.Array, episode) -> tuple[SimState, jnp.ndarray]:
-        """The first state of an episode (scene, start, goal, mover phases) and the movers' centres."""
+    def _new_episode(self, key: jax.Array, sim_key: jax.Array, episode, scene_cdf: jnp.ndarray,
+                     scene_id: Optional[jnp.ndarray] = None) -> tuple[SimState, jnp.ndarray]:
+        """The first state of an episode (scene, start, goal, mover phases) and the movers'
+        centres; the scene is ``scene_id``, else drawn from ``scene_cdf`` ((0,): uniformly)."""
         cfg = self.config
         n_scenes, n_pairs = self.pairs.shape[:2]
         n_movers = self.slots.movers
         u = jax.random.uniform(key, (2 + n_movers,))  # one draw: scene, pair, mover phases
-        sid = jnp.minimum((u[0] * n_scenes).astype(jnp.int32), n_scenes - 1)
+        if scene_id is not None:
+            sid = jnp.asarray(scene_id, jnp.int32)
+        elif scene_cdf.shape[-1]:
+            sid = jnp.minimum(jnp.sum(scene_cdf < u[0] * scene_cdf[-1]), n_scenes - 1).astype(jnp.int32)
+        else:
+            sid = jnp.minimum((u[0] * n_scenes).astype(jnp.int32), n_scenes - 1)
         pid = jnp.minimum((u[1] * n_pairs).astype(jnp.int32), n_pairs - 1)
         pair = self.pairs[sid, pid]
         movers = self.scene_at(sid).movers
@@ -231,9 +261,12 @@ class NavEnv(Env):
             centres = mover_positions(movers, offset, jnp.zeros(()))
         start, goal = pair[:3], pair[3:]
         k_hist = self.observer.history
+        stop = jnp.array([-1.0, 0.0])  # the action of v = 0, w = 0
         sim = SimState(
-            pose=start, goal=goal, vel=jnp.zeros(2), pending=jnp.full(2, -1.0).at[1].set(0.0),
-            scene_id=sid, mover_offset=offset, step=jnp.zeros((), jnp.int32),
+            pose=start, goal=goal, vel=jnp.zeros(2),
+            pending=jnp.tile(stop, (max(self.fidelity_spec.max_latency, cfg.action_history, 1), 1)),
+            fidelity=fidelity.draw(jax.random.fold_in(key, 3), self.fidelity_spec),
+            scene_id=sid, scene_cdf=scene_cdf, mover_offset=offset, step=jnp.zeros((), jnp.int32),
             distance=jnp.linalg.norm(goal - start[:2]), stuck=jnp.zeros((), jnp.int32),
             episode_return=jnp.zeros(()), history=jnp.zeros((k_hist, self.observer.scan_size)),
             episode=jnp.asarray(episode, jnp.int32), key=sim_key)
@@ -245,13 +278,15 @@ class NavEnv(Env):
         cfg = self.config
         scan = lidar.cast_rays(self.scene(sim), centres, sim.pose, *self._sparse_dirs, cfg.range_min,
                                cfg.range_max)
-        feat = observation.scan_features(self.observer, self._noisy(noise_key, scan), cfg.range_max)
+        feat = observation.scan_features(self.observer, self._noisy(noise_key, scan, sim.fidelity),
+                                         cfg.range_max)
         shifted = jnp.concatenate([feat[None], sim.history[:-1]], axis=0)
         history = jnp.where(fresh, jnp.broadcast_to(feat, sim.history.shape), shifted)
         heading = _wrap_angle(jnp.arctan2(sim.goal[1] - sim.pose[1], sim.goal[0] - sim.pose[0])
                               - sim.pose[2])
+        actions = sim.pending[:cfg.action_history] if cfg.action_history else None
         obs = observation.assemble(history, heading, sim.distance, sim.vel, self.diagonal,
-                                   cfg.v_max, cfg.w_max)
+                                   cfg.v_max, cfg.w_max, actions)
         return sim._replace(history=history), obs
 
     # ----------------------------------------------------------------------------------- viewers

@@ -1,7 +1,7 @@
 """Observations: the raw sparse scan (plain SAC) and BIOM region statistics (L-SAC), paper Sec. 3.2.
 
-An observation is ``[scan features x history, heading, distance, v, w]``, every entry in about
-[-1, 1]:
+An observation is ``[scan features x history, actions x action_history, heading, distance, v,
+w]``, every entry in about [-1, 1]:
 
 - ``raw``: the sparse beams' ranges divided by the maximum range (41 beams by default: 45 values
   with the four below, as Table 1).
@@ -16,6 +16,9 @@ An observation is ``[scan features x history, heading, distance, v, w]``, every 
   divided by the arena diagonal; the previous executed (v / v_max, w / w_max).
 - ``history = k`` stacks the scan features of the last k steps, newest first, so that movers can be
   seen moving (k = 1: the paper's single scan).
+- ``action_history = m`` adds the last m actions commanded (each (a0, a1) in [-1, 1], newest
+  first; the stop action (-1, 0) before an episode's first): with latency, the commands not yet
+  executed, the state a delayed system otherwise hides (m = 0: the paper's observation).
 """
 from __future__ import annotations
 
@@ -39,10 +42,11 @@ class Observer(NamedTuple):
     regions: tuple[np.ndarray, ...]  # beam indices (into the sparse scan) of each BIOM region
     scan_size: int  # features per scan
     history: int
+    actions: int = 0  # past actions in the observation (action_history)
 
     @property
     def size(self) -> int:
-        return self.scan_size * self.history + 4
+        return self.scan_size * self.history + 2 * self.actions + 4
 
 
 def region_members(angles: np.ndarray, regions: Sequence[tuple[float, float]]) -> tuple[np.ndarray, ...]:
@@ -69,20 +73,23 @@ def region_members(angles: np.ndarray, regions: Sequence[tuple[float, float]]) -
 
 
 def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
-                  regions: Sequence[tuple[float, float]] | None = None, history: int = 1) -> Observer:
-    """An ``Observer`` for the sparse beams at ``angles`` (rad)."""
+                  regions: Sequence[tuple[float, float]] | None = None, history: int = 1,
+                  actions: int = 0) -> Observer:
+    """An ``Observer`` for the sparse beams at ``angles`` (rad) with ``actions`` past actions."""
     if mode not in MODES:
         raise ValueError(f"observation {mode!r} is unknown; allowed: {', '.join(MODES)}")
     if history < 1:
         raise ValueError(f"history {history} must be >= 1")
+    if actions < 0:
+        raise ValueError(f"action_history {actions} must be >= 0")
     if mode == "raw":
-        return Observer("raw", (), len(angles), history)
+        return Observer("raw", (), len(angles), history, actions)
     if regions is None:
         if layout not in ("static", "dynamic"):
             raise ValueError(f"region layout {layout!r} is unknown; allowed: static, dynamic")
         regions = STATIC_REGIONS if layout == "static" else DYNAMIC_REGIONS
     members = region_members(angles, regions)
-    return Observer("biom", members, 4 * len(members), history)
+    return Observer("biom", members, 4 * len(members), history, actions)
 
 
 def bitonic_sort(values: jnp.ndarray, axis: int = -1) -> jnp.ndarray:
@@ -184,8 +191,10 @@ def scan_features(observer: Observer, ranges: jnp.ndarray, range_max: float) -> 
 
 
 def assemble(history: jnp.ndarray, heading: jnp.ndarray, distance: jnp.ndarray,
-             vel: jnp.ndarray, diagonal: float, v_max: float, w_max: float) -> jnp.ndarray:
-    """The observation from the scan-feature ``history`` (k, F), heading (rad), distance (m) and
-    the executed (v, w)."""
+             vel: jnp.ndarray, diagonal: float, v_max: float, w_max: float,
+             actions: jnp.ndarray | None = None) -> jnp.ndarray:
+    """The observation from the scan-feature ``history`` (k, F), the past ``actions`` (m, 2)
+    (None: none), heading (rad), distance (m) and the executed (v, w)."""
     tail = jnp.stack([heading / jnp.pi, distance / diagonal, vel[0] / v_max, vel[1] / w_max])
-    return jnp.concatenate([history.reshape(-1), tail])
+    parts = [history.reshape(-1)] + ([actions.reshape(-1)] if actions is not None else []) + [tail]
+    return jnp.concatenate(parts)

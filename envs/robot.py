@@ -28,19 +28,27 @@ def action_to_velocity(action: jnp.ndarray, v_max: float = V_MAX, w_max: float =
 
 
 def apply_actuators(cmd: jnp.ndarray, prev: jnp.ndarray, key: jax.Array, dt: float, v_max: float,
-                    wheel_coupling: bool, accel_limits: tuple[float, float] | None,
-                    motor_noise: float) -> jnp.ndarray:
-    """The (v, w) the robot actually drives given the command ``cmd`` and last period's ``prev``."""
+                    wheel_coupling: bool | jnp.ndarray = False,
+                    accel_limits: tuple[float, float] | jnp.ndarray | None = None,
+                    motor_noise: float | jnp.ndarray = 0.0) -> jnp.ndarray:
+    """The (v, w) the robot actually drives given the command ``cmd`` and last period's ``prev``.
+    ``wheel_coupling`` may be a weight in [0, 1] of the wheel-speed limit (True = 1), and the
+    options may be traced values (a per-episode ``envs.fidelity.Fidelity``); a Python False, None
+    or 0 compiles the effect out."""
     vel = cmd
     if accel_limits is not None:
-        step = jnp.array(accel_limits, cmd.dtype) * dt
+        step = jnp.asarray(accel_limits, cmd.dtype) * dt
         vel = prev + jnp.clip(vel - prev, -step, step)
-    if motor_noise > 0.0:
+    if not _is_off(motor_noise):
         vel = vel * (1.0 + motor_noise * jax.random.normal(key, (2,), cmd.dtype))
     v = jnp.clip(vel[0], 0.0, v_max)
-    if wheel_coupling:
-        v = jnp.clip(v, 0.0, jnp.maximum(v_max - HALF_TRACK * jnp.abs(vel[1]), 0.0))
+    if not _is_off(wheel_coupling):
+        v = jnp.clip(v, 0.0, jnp.maximum(v_max - wheel_coupling * HALF_TRACK * jnp.abs(vel[1]), 0.0))
     return jnp.stack([v, vel[1]])
+
+
+def _is_off(option) -> bool:
+    return isinstance(option, (bool, int, float)) and not option
 
 
 def integrate(pose: jnp.ndarray, vel: jnp.ndarray, dt: float) -> jnp.ndarray:

@@ -1,10 +1,9 @@
 """The six arenas (a)-(f) of the paper, procedural ``random`` layouts, and episode pools.
 
 Layouts (a)-(f) come from ``envs/data/scenarios.json`` (its ``_motions`` entry documents the
-mover scripts). A
-``random`` layout has a configurable number of static circles, static boxes and movers, drawn
-uniformly and rejected unless its free space is connected; a pool of them is generated once, with a
-NumPy seed, when the env is made.
+mover scripts). An ``open`` ``random`` layout (``random_spec``) has a configurable number of static
+circles, static boxes and movers drawn uniformly; ``envs.worlds`` adds the other families and
+makes the pool (connected layouts only) once, with a NumPy seed, when the env is made.
 
 Episode pools: for each scene, ``pairs`` of (start x, y, yaw, goal x, y) that satisfy the static
 clearance (>= ``clearance`` from walls and static shapes, both ends) and the minimum start-goal
@@ -23,8 +22,8 @@ from typing import Sequence
 
 import numpy as np
 
-from envs.freespace import clearance_grid, is_connected
-from envs.scene import Scene, Slots, build_scene, static_clearance_on_host
+from envs.freespace import clearance_grid
+from envs.scene import Scene, static_clearance_on_host
 
 NAMES = ("a", "b", "c", "d", "e", "f")
 FIXED_START_NEAR = (-2.4, -2.4)
@@ -62,24 +61,6 @@ def random_spec(rng: np.random.Generator, n_circles: int, n_boxes: int, n_movers
             movers.append(dict(kind="loop", pts=pts.tolist(), phase=0.0, **common))
     return {"description": "random", "static": {"circles": circles, "boxes": boxes},
             "dynamic": movers}
-
-
-def random_specs(n_layouts: int, n_circles: int, n_boxes: int, n_movers: int, seed: int,
-                 robot_radius: float, clearance: float, max_tries: int = 100) -> list[dict]:
-    """``n_layouts`` random layouts whose free space is connected."""
-    rng = np.random.default_rng(seed)
-    slots = Slots(max(1, n_circles), max(1, n_boxes), max(1, n_movers), 4)
-    specs = []
-    for _ in range(n_layouts):
-        for _ in range(max_tries):
-            spec = random_spec(rng, n_circles, n_boxes, n_movers)
-            if is_connected(build_scene(spec, slots), robot_radius, clearance):
-                specs.append(spec)
-                break
-        else:
-            raise ValueError(f"no connected random layout with {n_circles} circles and "
-                             f"{n_boxes} boxes in {max_tries} tries; use fewer obstacles")
-    return specs
 
 
 def nearest_valid(scene: Scene, point: Sequence[float], clearance: float) -> np.ndarray:

@@ -7,7 +7,7 @@ from its checkpoint, so the entry points can be run in any order and re-run for 
 Cells run one after another, or ``--jobs N`` at a time in worker processes (about 2 on a 2-core
 CPU: compiles are single-threaded).
 
-Budgets (``FULL``, ``QUICK``): the ``fast`` preset (64 x 2 networks, lr 1e-3, 16 envs, one update
+Budgets (``FULL``, ``QUICK``): the ``fast`` preset unless a budget names another (64 x 2 networks, lr 1e-3, 16 envs, one update
 per vector step, so the update-to-data ratio is 1/16) with ``seeds`` seeds per cell. Pretraining
 stops after ``pretrain_episodes`` finished episodes (over all 16 envs, like the paper's counts);
 target cells train for ``steps`` env steps. ``QUICK`` is for CI: tiny networks and budgets on
@@ -37,7 +37,7 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 
 from lt_sac.checkpoint import write_atomic
-from lt_sac.config import make_config
+from lt_sac.config import ALGO_ENV, PRESET_ENV, make_config
 from lt_sac.evaluation import evaluate_run, path_length
 from lt_sac.plots import plot_training_curves
 from lt_sac.runfolder import (CHECKPOINT, EVALUATION, SUMMARY, is_finished, read_metrics,
@@ -72,6 +72,8 @@ class Budget:
     """Env options of every cell, as ((name, value), ...)."""
     path_test: bool = True
     """Run the fixed start-goal path-length test (L); without it L is the success test's."""
+    preset: str = "fast"
+    """The ``TrainConfig`` preset every cell starts from (``lt_sac.config.PRESETS``)."""
 
 
 FULL = Budget(seeds=5, steps=100_000, pretrain_episodes=1500, pretrain_steps=150_000, trials=100,
@@ -124,6 +126,8 @@ def pretrain_cell(scenario: str, algo: str) -> Cell:
 def config_of(c: Cell, budget: Budget, runs: Path):
     """The ``TrainConfig`` of cell ``c`` under ``budget`` with run folders in ``runs``."""
     env = {**dict(budget.env), **dict(c.env)}
+    if ALGO_ENV[c.algo].get("reward") == "ibrm" and "reward" in PRESET_ENV[budget.preset]:
+        env.setdefault("reward", "ibrm")  # the method keeps its own reward (LT-SAC's IBRM)
     kw: dict[str, Any] = dict(scenario=c.scenario, algo=c.algo, seeds=budget.seeds,
                               eval_trials=budget.trials, env=tuple(sorted(env.items())))
     if c.pretrain:
@@ -134,7 +138,7 @@ def config_of(c: Cell, budget: Budget, runs: Path):
         kw["pretrained"] = str(runs / c.pretrained.name)
     kw.update(dict(budget.overrides))
     kw.update(dict(c.config))
-    return make_config("fast", **kw)
+    return make_config(budget.preset, **kw)
 
 
 def _train(args: tuple) -> tuple[str, float]:
@@ -339,6 +343,10 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--runs", type=Path, default=None,
                    help=f"run folders (default {RUNS.relative_to(HERE.parent)}; quick: <runs>/quick)")
     p.add_argument("--jobs", type=_positive, default=1, help="cells trained at a time (default 1)")
+    p.add_argument("--preset", choices=("fast", "recipe"), default=None,
+                   help="the learner every cell starts from (default fast, as recorded); recipe: "
+                        "the lt_sac.train default, each method keeping its own reward where it "
+                        "defines one (LT-SAC's IBRM); runs and results in <runs>/recipe, <out>/recipe")
     p.add_argument("--reward", choices=REWARD_READINGS, default="corrected",
                    help="corrected (default): the fast preset's heading term -0.1|heading|; "
                         "paper: the reward exactly as written, for every cell and its sources "
@@ -367,6 +375,9 @@ def setup(args: argparse.Namespace) -> tuple[Budget, Path, Path]:
     if args.reward == "paper":
         budget = dataclasses.replace(budget, env=budget.env + PAPER_REWARD)
         out, runs = out / "paper-reward", runs / "paper-reward"
+    if args.preset not in (None, "fast"):
+        budget = dataclasses.replace(budget, preset=args.preset)
+        out, runs = out / args.preset, runs / args.preset
     if args.quick:
         os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
     out.mkdir(parents=True, exist_ok=True)

@@ -19,11 +19,12 @@ if TYPE_CHECKING:
     from lt_sac.config import PRESETS, TrainConfig, make_config
     from lt_sac.evaluation import evaluate_run, outcome_rates, summarize_trials
     from lt_sac.fusion import fusion_agent, fusion_weights
+    from lt_sac.pool_evaluation import evaluate_pool
     from lt_sac.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
     from lt_sac.rollout import Policy, run_trials
     from lt_sac.runfolder import load_pretrained
     from lt_sac.sac import Agent, Hyper, SACParams, gaussian_agent, sac_update
-    from lt_sac.scoring import convergence_episode, spl, uem, wilson_interval
+    from lt_sac.scoring import convergence_episode, cvar, spl, uem, wilson_interval
     from lt_sac.trainer import TrainState, Trainer, make_train, make_trainer, policy_params
 
 _EXPORTS = {
@@ -31,11 +32,12 @@ _EXPORTS = {
     "lt_sac.config": ("PRESETS", "TrainConfig", "make_config"),
     "lt_sac.evaluation": ("evaluate_run", "outcome_rates", "summarize_trials"),
     "lt_sac.fusion": ("fusion_agent", "fusion_weights"),
+    "lt_sac.pool_evaluation": ("evaluate_pool",),
     "lt_sac.replay": ("ReplayBuffer", "replay_init", "replay_insert", "replay_sample"),
     "lt_sac.rollout": ("Policy", "run_trials"),
     "lt_sac.runfolder": ("load_pretrained",),
     "lt_sac.sac": ("Agent", "Hyper", "SACParams", "gaussian_agent", "sac_update"),
-    "lt_sac.scoring": ("convergence_episode", "spl", "uem", "wilson_interval"),
+    "lt_sac.scoring": ("convergence_episode", "cvar", "spl", "uem", "wilson_interval"),
     "lt_sac.trainer": ("TrainState", "Trainer", "make_train", "make_trainer", "policy_params"),
 }
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}

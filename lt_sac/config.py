@@ -12,6 +12,7 @@ from typing import Any, Optional
 
 import jax.numpy as jnp
 
+from lt_sac.curriculum import CURRICULA
 from lt_sac.fusion import TRANSFER_ALGOS
 from lt_sac.sac import Hyper
 
@@ -94,6 +95,13 @@ class TrainConfig:
     crossq: bool = False
     """[O] CrossQ (``lt_sac.sac``): batch renormalisation in the critics, the current and next
     state-action pairs through them as one batch, no target critics (``tau`` unused)."""
+    curriculum: str = "uniform"
+    """[O] how training resets pick a layout of the pool: 'uniform', or 'learnability' (p (1 - p)
+    from per-layout success counts carried in ``TrainState``, ``lt_sac.curriculum``)."""
+    curriculum_mix: float = 0.2
+    """[O] share of the uniform distribution in the learnability curriculum's."""
+    curriculum_decay: float = 0.999
+    """[O] per-iteration decay of the curriculum's counts (a memory of 1000 iterations)."""
     seeds: int = 1
     """Independent runs vmapped in one compile (seed, seed + 1, ...)."""
     seed: int = 0
@@ -169,6 +177,13 @@ class TrainConfig:
             raise ValueError(f"actor_every = {self.actor_every} must divide chunk_iterations * "
                              f"updates_per_iteration = "
                              f"{self.chunk_iterations * self.updates_per_iteration}")
+        if self.curriculum not in CURRICULA:
+            raise ValueError(f"curriculum = {self.curriculum!r} is unknown; allowed: "
+                             f"{', '.join(CURRICULA)}")
+        if not 0 < self.curriculum_mix <= 1:
+            raise ValueError(f"curriculum_mix = {self.curriculum_mix} must be in (0, 1]")
+        if not 0 < self.curriculum_decay <= 1:
+            raise ValueError(f"curriculum_decay = {self.curriculum_decay} must be in (0, 1]")
         preset_reward = PRESET_ENV[self.preset].get("reward")
         if ALGO_ENV[self.algo].get("reward") == "ibrm" and preset_reward not in (None, "ibrm") \
                 and "reward" not in dict(self.env):
@@ -230,6 +245,8 @@ class TrainConfig:
             options.update(dict(self.source_env))
         options.update(PRESET_ENV[self.preset])
         options.update(dict(self.env))
+        if self.curriculum != "uniform":
+            options["weighted_scenes"] = True
         return options
 
     def to_dict(self) -> dict[str, Any]:
@@ -243,13 +260,14 @@ class TrainConfig:
     def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
         d = dict(d)
         for name in ("env", "source_env"):
-            d[name] = tuple((k, _hashable(v)) for k, v in d.get(name, ()))
+            d[name] = tuple((k, hashable(v)) for k, v in d.get(name, ()))
         d["hidden"] = tuple(d.get("hidden", (64, 64)))
         return cls(**d)
 
 
-def _hashable(v):
-    return tuple(_hashable(x) for x in v) if isinstance(v, list) else v
+def hashable(v):
+    """``v`` with every list, nested too, made a tuple."""
+    return tuple(hashable(x) for x in v) if isinstance(v, list) else v
 
 
 ALGO_ENV = {

@@ -20,8 +20,9 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
   policy was trained with, ``clip((x - mean) / sqrt(var + var_eps), -norm_clip, norm_clip)``);
   ``constants`` holds ``ln_eps``, ``var_eps``, ``norm_clip`` (``lt_sac.nn``, ``lt_sac.normalize``).
 - ``observation``: ``mode`` (``raw`` or ``biom``), ``history`` (scans stacked, newest first),
-  ``source_history`` (how many of them the source actor sees: ``view(s)`` keeps the newest
-  ``source_history`` scans' features and the four trailing values), ``regions`` (BIOM: indices
+  ``actions`` (past actions in the observation; absent: 0), ``source_history`` (how many scans
+  the source actor sees: ``view(s)`` keeps the newest ``source_history`` scans' features and
+  everything after the scans), ``regions`` (BIOM: indices
   into the policy's beams per region; ``region_edges`` in degrees, for readers), ``range_min``,
   ``range_max`` (m), ``diagonal`` (m, the distance scale), ``v_max``, ``w_max`` (the velocity
   scales).
@@ -29,8 +30,9 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
 - ``goal_radius`` (m), ``dt`` (s, the control period the policy was trained at), ``provenance``
   (where the policy came from; not read here).
 
-The observation (``envs.observation``) is ``[scan features x history, heading / pi,
-distance / diagonal, v / v_max, w / w_max]``. Scan features: ``raw``, the ranges at the policy's
+The observation (``envs.observation``) is ``[scan features x history, actions x m, heading / pi,
+distance / diagonal, v / v_max, w / w_max]``, the ``m`` past actions this controller commanded
+(in [-1, 1], newest first; the stop action (-1, 0) before the first, as at an episode's start). Scan features: ``raw``, the ranges at the policy's
 beams over ``range_max``; ``biom``, per region min, mean, 2 x population standard deviation and
 median of those ranges over ``range_max``. heading = angle to the goal minus yaw, wrapped to
 [-pi, pi); (v, w) the velocity the robot drove over the last period (odometry's twist).
@@ -61,6 +63,8 @@ META = "meta"
 COMBINES = ("plain", "fusion", "residual")
 MODES = ("raw", "biom")
 BURGER_V_MAX, BURGER_W_MAX = 0.22, 2.84
+STOP = np.array([-1.0, 0.0])
+"""The action of v = 0, w = 0: what the past actions read before an episode's first command."""
 """The TurtleBot3 Burger's limits (m/s, rad/s), which every command is clamped to by default."""
 
 
@@ -101,8 +105,13 @@ class Policy(NamedTuple):
         return len(self.beam_angles) if raw else 4 * len(self.regions)
 
     @property
+    def actions(self) -> int:
+        """Past actions in the observation."""
+        return int(self.meta["observation"].get("actions", 0))
+
+    @property
     def obs_size(self) -> int:
-        return self.scan_size * self.meta["observation"]["history"] + 4
+        return self.scan_size * self.meta["observation"]["history"] + 2 * self.actions + 4
 
 
 class Command(NamedTuple):
@@ -185,7 +194,7 @@ def _check(policy: Policy) -> None:
         if r.ndim != 1 or len(r) == 0 or r.min() < 0 or r.max() >= beams:
             raise ValueError(f"region {r.tolist()} must hold indices into the {beams} beams")
     expected = {"actor": (policy.obs_size, 4), "fusion": (policy.obs_size, 2),
-                "source": (policy.scan_size * obs["source_history"] + 4, 4)}
+                "source": (policy.scan_size * obs["source_history"] + 2 * policy.actions + 4, 4)}
     for name, sizes in expected.items():
         net = getattr(policy, name)
         if net is not None and net.sizes != sizes:
@@ -242,7 +251,8 @@ def act(policy: Policy, obs: np.ndarray) -> np.ndarray:
     if combine == "plain":
         return a_own
     keep = policy.scan_size * meta["observation"]["source_history"]
-    view = np.concatenate([obs[..., :keep], obs[..., -4:]], axis=-1)
+    scans = policy.scan_size * meta["observation"]["history"]
+    view = np.concatenate([obs[..., :keep], obs[..., scans:]], axis=-1)
     a_source = deterministic_action(policy.source, view, constants)
     if combine == "residual":
         return np.clip(a_source + a_own, -1.0, 1.0)
@@ -304,15 +314,17 @@ def scan_features(policy: Policy, ranges: np.ndarray) -> np.ndarray:
 
 
 def observation(policy: Policy, history: np.ndarray, pose: np.ndarray, vel: np.ndarray,
-                goal: np.ndarray) -> np.ndarray:
-    """The observation from scan-feature ``history`` (history, scan_size), newest first, pose
-    (x m, y m, yaw rad), the driven (v m/s, w rad/s) and the goal (x, y) m, all in one frame."""
+                goal: np.ndarray, actions: Optional[np.ndarray] = None) -> np.ndarray:
+    """The observation from scan-feature ``history`` (history, scan_size), newest first, the past
+    ``actions`` (m, 2), newest first (None: none), pose (x m, y m, yaw rad), the driven (v m/s,
+    w rad/s) and the goal (x, y) m, all in one frame."""
     obs = policy.meta["observation"]
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
     heading = wrap_angle(math.atan2(dy, dx) - pose[2])
     tail = [heading / math.pi, math.hypot(dx, dy) / obs["diagonal"], vel[0] / obs["v_max"],
             vel[1] / obs["w_max"]]
-    return np.concatenate([np.asarray(history, np.float64).reshape(-1), tail])
+    past = [] if actions is None else [np.asarray(actions, np.float64).reshape(-1)]
+    return np.concatenate([np.asarray(history, np.float64).reshape(-1), *past, tail])
 
 
 def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
@@ -326,17 +338,20 @@ class Controller:
     history (filled with the first scan after ``reset``, as the simulator fills it at an
     episode's start) and refuses, with a zero command and a reason, a scan without any valid
     return (every range inf, NaN or 0: a sensor fault, or nothing within range_max), a
-    non-finite pose or velocity, no goal, and a reached goal; each refusal restarts the history.
+    non-finite pose or velocity, no goal, and a reached goal; each refusal restarts the history
+    (and the past actions of the observation, which then read as stops).
     Commands are clamped to ``v_limit``, ``w_limit`` (the Burger's by default)."""
 
     def __init__(self, policy: Policy, v_limit: float = BURGER_V_MAX, w_limit: float = BURGER_W_MAX):
         self.policy, self.v_limit, self.w_limit = policy, v_limit, w_limit
         self._maps: dict = {}
         self.history: Optional[np.ndarray] = None
+        self.actions = np.tile(STOP, (policy.actions, 1))
 
     def reset(self) -> None:
-        """Forget the scan history (a new goal: a new episode)."""
+        """Forget the scan history and the past actions (a new goal: a new episode)."""
         self.history = None
+        self.actions = np.tile(STOP, (self.policy.actions, 1))
 
     def beams(self, count: int, angle_min: float, angle_increment: float):
         """``beam_map`` of the policy's beams for this scan layout (cached per layout)."""
@@ -346,7 +361,7 @@ class Controller:
         return self._maps[layout]
 
     def _refuse(self, reason: str) -> Command:
-        self.history = None
+        self.reset()
         return Command(0.0, 0.0, reason)
 
     def step(self, ranges: Sequence[float], angle_min: float, angle_increment: float,
@@ -382,8 +397,11 @@ class Controller:
             self.history = np.broadcast_to(features, (obs["history"], features.size)).copy()
         else:
             self.history = np.concatenate([features[None], self.history[:-1]], axis=0)
-        o = observation(self.policy, self.history, pose, vel, goal)
+        o = observation(self.policy, self.history, pose, vel, goal,
+                        self.actions if self.policy.actions else None)
         a = act(self.policy, o)
+        if self.policy.actions:
+            self.actions = np.concatenate([np.clip(a, -1.0, 1.0)[None], self.actions[:-1]])
         v, w = velocity(self.policy, a)
         return Command(float(np.clip(v, -self.v_limit, self.v_limit)),
                        float(np.clip(w, -self.w_limit, self.w_limit)), None, a, o)

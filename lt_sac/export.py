@@ -93,7 +93,7 @@ def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
         "networks": networks,
         "constants": {"ln_eps": LN_EPS, "var_eps": VAR_EPS, "norm_clip": CLIP},
         "observation": {
-            "mode": observer.mode, "history": observer.history,
+            "mode": observer.mode, "history": observer.history, "actions": observer.actions,
             "source_history": observer.history if source_history is None else int(source_history),
             "regions": [np.asarray(r).tolist() for r in observer.regions],
             "region_edges": region_edges(env) if observer.mode == "biom" else None,

@@ -27,8 +27,8 @@ from lt_sac.sac import Agent, gaussian_agent
 
 FUSION_ALGOS = ("t-sac", "lt-sac", "zero-shot")
 TRANSFER_ALGOS = FUSION_ALGOS + ("ft-sac", "f-sac", "residual")
-OBSERVATION_FIELDS = ("observation", "regions", "region_edges", "history", "obs_beams", "n_beams",
-                      "fov", "range_max")
+OBSERVATION_FIELDS = ("observation", "regions", "region_edges", "history", "action_history",
+                      "obs_beams", "n_beams", "fov", "range_max")
 """Env options that shape the observation: a pretrained actor only fits a target that matches."""
 
 
@@ -67,13 +67,15 @@ def observation_mismatch(source: dict, target: dict, algo: str) -> dict:
 
 def source_view(source: dict, target: dict, obs_size: int):
     """``view(obs)``: what the pretrained actor sees of a target observation of ``obs_size``
-    values, ``[scan features x k, heading, distance, v, w]``: the newest ``k_source`` scans' features
-    (they lead) and the four trailing values; the observation itself when ``history`` matches."""
+    values, ``[scan features x k, actions x m, heading, distance, v, w]``: the newest ``k_source``
+    scans' features (they lead) and everything after the scans; the observation itself when
+    ``history`` matches."""
     k_src, k_dst = source.get("history") or 1, target.get("history") or 1
     if k_src == k_dst:
         return lambda obs: obs
-    keep = (obs_size - 4) // k_dst * k_src
-    return lambda obs: jnp.concatenate([obs[..., :keep], obs[..., -4:]], axis=-1)
+    scans = obs_size - 4 - 2 * (target.get("action_history") or 0)
+    keep = scans // k_dst * k_src
+    return lambda obs: jnp.concatenate([obs[..., :keep], obs[..., scans:]], axis=-1)
 
 
 def check_compatible(pre: Pretrained, obs_size: int, action_size: int, env_options: dict,

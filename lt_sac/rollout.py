@@ -43,19 +43,25 @@ def default_max_steps(env: Env) -> int:
 
 
 def run_trials(env: Env, policy: Policy, key: jax.Array, *, trials: int = 100,
-               max_steps: Optional[int] = None, telemetry: bool = False) -> dict[str, Any]:
+               max_steps: Optional[int] = None, telemetry: bool = False,
+               scene_ids: Optional[jnp.ndarray] = None) -> dict[str, Any]:
     """Per-trial (trials,) ``outcome`` (``envs.OUTCOMES`` code; 0 if cut at ``max_steps``),
     ``return``, ``length`` (steps), ``path_length`` (m), ``min_clearance`` (m), ``smoothness``
     (sum |w_t - w_(t-1)|, rad/s), and ``start``, ``goal`` (trials, 2) when the env exposes them.
     With ``telemetry``: ``steps``, a dict of (max_steps, trials, ...) arrays: ``env.telemetry`` of
     the state acted in, ``action``, ``reward``, ``metrics/<key>``, ``outcome``,
-    ``episode_return``, ``episode_length`` of the transition. Jittable (``trials``,
-    ``max_steps``, ``telemetry`` static) and vmappable over the policy's parameters."""
+    ``episode_return``, ``episode_length`` of the transition. ``scene_ids`` (trials,) puts trial
+    i in scene ``scene_ids[i]`` of a ``NavEnv``'s pool (``reset_in``); ``scene_id`` (trials,) is
+    returned for a ``NavEnv`` either way. Jittable (``trials``, ``max_steps``, ``telemetry``
+    static) and vmappable over the policy's parameters."""
     max_steps = default_max_steps(env) if max_steps is None else int(max_steps)
-    state = jax.vmap(env.reset)(jax.random.split(key, trials))
+    keys = jax.random.split(key, trials)
+    state = jax.vmap(env.reset)(keys) if scene_ids is None else \
+        jax.vmap(env.reset_in)(keys, jnp.asarray(scene_ids, jnp.int32))
     zeros = jnp.zeros(trials)
     sim = state.pipeline_state
-    ends = {"start": sim.pose[:, :2], "goal": sim.goal} if hasattr(sim, "goal") else {}
+    ends = {"start": sim.pose[:, :2], "goal": sim.goal, "scene_id": sim.scene_id} \
+        if hasattr(sim, "goal") else {}
     observe = jax.vmap(env.telemetry) if telemetry else None
     carry0 = (state, jnp.ones(trials, bool), jnp.zeros(trials, jnp.int32), zeros, zeros, zeros,
               jnp.full(trials, jnp.inf), zeros, zeros)

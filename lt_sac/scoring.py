@@ -56,6 +56,15 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
     return float(x.mean()), student_t_quantile(0.975, len(x) - 1) * float(x.std(ddof=1)) / math.sqrt(len(x))
 
 
+def cvar(values: Sequence[float], alpha: float = 0.1) -> float:
+    """Conditional value at risk of ``values`` (e.g. per-layout success rates): the mean of the
+    worst ``ceil(alpha n)`` of them (SFL's worst-alpha% levels)."""
+    x = np.sort(np.asarray(values, float))
+    if len(x) == 0 or not 0 < alpha <= 1:
+        raise ValueError(f"cvar needs values and alpha in (0, 1]; got {len(x)} values, alpha {alpha}")
+    return float(x[:math.ceil(alpha * len(x))].mean())
+
+
 def smoothed_success(episodes: Sequence[float], successes: Sequence[float],
                      window: int = 100) -> np.ndarray:
     """Per chunk, the success rate over the trailing chunks that hold >= ``window`` episodes."""

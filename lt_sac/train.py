@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -24,6 +23,7 @@ import jax
 
 import envs
 from lt_sac.checkpoint import read_meta
+from lt_sac.cli_options import UsageError, option_pairs
 from lt_sac.config import ALGOS, PRESETS, SWEEPABLE, TrainConfig, make_config
 from lt_sac.fusion import TRANSFER_ALGOS, observation_mismatch, observation_options
 from lt_sac.runfolder import CHECKPOINT, CONFIG, read_config, with_source
@@ -33,27 +33,6 @@ from lt_sac.training_loop import train_run
 DISTRIBUTED_ENV = {"coordinator": "JAX_COORDINATOR_ADDRESS", "num_processes": "JAX_NUM_PROCESSES",
                    "process_id": "JAX_PROCESS_ID"}
 """Environment variables read when the matching flag is absent (jax itself reads only the first)."""
-
-
-class UsageError(ValueError):
-    """Bad input from the command line."""
-
-
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _pairs(items: Sequence[str], flag: str) -> dict[str, Any]:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise UsageError(f"{flag} {item!r} must look like NAME=VALUE")
-        name, value = item.split("=", 1)
-        out[name.strip()] = _parse_value(value)
-    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -94,16 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, list[float]]]:
     """The run's config and sweep from parsed arguments; raises UsageError / ValueError."""
-    overrides = _pairs(args.set, "--set")
+    overrides = option_pairs(args.set, "--set")
     flags = {"scenario": args.scenario, "algo": args.algo, "num_envs": args.num_envs,
              "total_steps": args.steps, "episodes": args.episodes, "seeds": args.seeds,
              "seed": args.seed, "pretrained": args.pretrained}
     overrides.update({k: v for k, v in flags.items() if v is not None})
     if "hidden" in overrides:
-        overrides["hidden"] = tuple(overrides["hidden"]) if isinstance(overrides["hidden"], list) \
-            else (overrides["hidden"],)
-    env = _pairs(args.env, "--env")
-    env = {k: tuple(v) if isinstance(v, list) else v for k, v in env.items()}
+        hidden = overrides["hidden"]
+        overrides["hidden"] = tuple(hidden) if isinstance(hidden, tuple) else (hidden,)
+    env = option_pairs(args.env, "--env")
     overrides["env"] = tuple(sorted(env.items()))
     config = with_source(make_config(args.preset, **overrides))
     sweep = {}

@@ -19,7 +19,9 @@ written, never updating them; ``n_step`` returns sampled by ``lt_sac.nstep``;
 ``crossq``: CrossQ's critics and targets (``lt_sac.sac``); ``actor_every``: the actor and
 temperature step on every k-th update of a chunk (its position in
 the chunk is not batched under ``vmap``, so ``lax.cond`` stays a branch and the skipped steps cost
-nothing).
+nothing); ``curriculum``: per-layout counts in ``TrainState.scene_counts``, credited after every
+env step (the prefill's included) with the episodes that ended, from which the envs' scene
+distribution is rewritten for the next resets (``lt_sac.curriculum``).
 
 Any brax ``Env`` with a flat observation trains: ``terminated = done * (1 - truncation)`` uses
 ``info["truncation"]`` when the env has it; outcome counts use ``info["outcome"]`` when present
@@ -34,8 +36,9 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 import envs
-from envs.config import OUTCOMES
+from envs.config import OUTCOMES, SUCCESS
 from lt_sac.config import TrainConfig
+from lt_sac.curriculum import SceneCounts, init_counts, scene_probabilities, update_counts
 from lt_sac.fusion import TRANSFER_ALGOS, Pretrained, check_compatible, transfer_agent
 from lt_sac.normalize import RunningStats, init_stats, update_stats
 from lt_sac.nstep import nstep_sample
@@ -64,6 +67,7 @@ class TrainState(NamedTuple):
     iteration: jnp.ndarray  # () int32, learning iterations done (prefill excluded)
     obs_stats: Optional[RunningStats] = None  # running observation statistics (obs_norm); the
     # networks hold copies as their first layer's ``input_norm`` (``sac.with_obs_stats``)
+    scene_counts: Optional[SceneCounts] = None  # per-layout counts of the curriculum
 
 
 def policy_params(state: TrainState) -> Any:
@@ -103,6 +107,16 @@ def _episode_stats(next_state: State, returns: jnp.ndarray) -> dict:
     return stats
 
 
+def _pool_size(env: Env, config: TrainConfig) -> int:
+    """Layouts in ``env``'s pool; raises ValueError when a curriculum has no pool to weigh."""
+    size = int(env.pairs.shape[0]) if hasattr(env, "pairs") else 0
+    if config.curriculum != "uniform" and not getattr(getattr(env, "config", None),
+                                                      "weighted_scenes", False):
+        raise ValueError(f"curriculum {config.curriculum!r} weighs the layouts of a NavEnv made "
+                         f"with weighted_scenes=True (TrainConfig.env_options sets it)")
+    return size
+
+
 def learning_rate(lr: jnp.ndarray, lr_end: float, iteration: jnp.ndarray,
                   iterations: int) -> jnp.ndarray:
     """The learning rate at learning iteration ``iteration`` (0-based) of ``iterations``: linear
@@ -136,6 +150,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
     agent = agent or gaussian_agent(obs_size, action_size, hidden, config.actor_layer_norm)
     target_entropy = -float(action_size)
     n = config.num_envs
+    n_scenes = _pool_size(env, config)
     step_envs = jax.vmap(env.step)
 
     def observed(state: TrainState) -> TrainState:
@@ -158,7 +173,20 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         transition = _transition(state.env_state, action, next_env)
         state = state._replace(env_state=next_env, buffer=replay_insert(state.buffer, transition),
                                episode_return=jnp.where(next_env.done > 0, 0.0, returns))
-        return state, transition, stats
+        return with_curriculum(state), transition, stats
+
+    def with_curriculum(state: TrainState) -> TrainState:
+        """``state`` with the episodes that just ended counted and the envs' scene distribution
+        (``SimState.scene_cdf``) rewritten from the counts, for the resets of the next step."""
+        if state.scene_counts is None:
+            return state
+        env_state = state.env_state
+        success = (env_state.info["outcome"] == SUCCESS).astype(jnp.float32)
+        counts = update_counts(state.scene_counts, env_state.done, env_state.info["episode_scene"],
+                               success, config.curriculum_decay)
+        cdf = jnp.cumsum(scene_probabilities(counts, config.curriculum_mix))
+        sim = env_state.pipeline_state._replace(scene_cdf=jnp.broadcast_to(cdf, (n,) + cdf.shape))
+        return state._replace(scene_counts=counts, env_state=env_state.replace(pipeline_state=sim))
 
     def init(key: jax.Array, hyper: Hyper) -> TrainState:
         k_sac, k_env, k_prefill, key = jax.random.split(key, 4)
@@ -168,8 +196,9 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
         example = _transition(jax.tree_util.tree_map(lambda x: x[0], env_state),
                               jnp.zeros(action_size), jax.tree_util.tree_map(lambda x: x[0], env_state))
+        counts = init_counts(n_scenes) if config.curriculum != "uniform" else None
         state = TrainState(params, opt, env_state, jnp.zeros(n), replay_init(example, config.buffer_size),
-                           key, jnp.zeros((), jnp.int32), stats)
+                           key, jnp.zeros((), jnp.int32), stats, counts)
 
         def prefill(state, k):
             action = jax.random.uniform(k, (n, action_size), minval=-1.0, maxval=1.0)

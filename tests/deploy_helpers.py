@@ -81,7 +81,7 @@ def goal_seeking_actor(env, key, turn_gain: float = 4.0, speed: float = 1.0, slo
     and leans on the scan through six hidden units of random weights (``scan_weight``)."""
     obs_size = env.observation_size
     scan_size = env.observer.scan_size
-    heading = scan_size * env.observer.history  # index of heading / pi
+    heading = obs_size - 4  # index of heading / pi
     k1, k2, k3 = jax.random.split(key, 3)
     w1 = np.zeros((obs_size, 8), np.float32)
     w1[heading, 0], w1[heading, 1] = 1.0, -1.0

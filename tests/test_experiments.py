@@ -30,11 +30,13 @@ ENTRY_POINTS = [  # module, files it must write, rows of its table
     ("fidelity", ["fidelity.md", "fidelity.csv"], 4),
     ("scripted", ["scripted.md", "scripted.csv"], 2),
     ("best", ["best.md", "best.csv", "best_curves_b.png"], 1),
+    ("generalist", ["generalist.md", "generalist.csv", "generalist_zero_shot.md",
+                    "generalist_sensitivity.csv", "generalist_families.md"], 2),
 ]
 
 
 CHAINS = (("table2", "table3", "table4", "figure8", "best"),
-          ("rewards", "generalisation", "fidelity", "scripted"))
+          ("rewards", "generalisation", "fidelity", "scripted", "generalist"))
 """After ``pretrain``, two chains of entry points that share no cell (in each, later ones reuse
 earlier runs), run side by side, one cell at a time each, to keep both cores busy without
 spawning worker pools."""

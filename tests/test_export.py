@@ -4,7 +4,8 @@ files and bad input.
 Parity: for every kind of policy (plain SAC with observation normalisation and layer norm, BIOM
 with a scan history, T-SAC fusion over a normalised source with a longer history than the
 source's, LT-SAC fusion over BIOM, residual, zero-shot, FT-SAC inheriting a normalised source's
-networks) a run folder is written in-process (freshly initialised networks, as the training CLI
+networks, past actions in the observation of a policy with a randomised latency) a run folder is
+written in-process (freshly initialised networks, as the training CLI
 lays them out), exported with ``lt_sac.export.run_policy``, and 1000 simulator states (8 envs x 125
 steps driven by the jitted policy ``Agent.act``) are replayed through ``Controller.step`` from the
 full-resolution scan in a TurtleBot3 convention (tests/deploy_helpers.py builds it independently
@@ -47,6 +48,8 @@ CASES = {  # name: TrainConfig fields; "pretrained" names another case
     "residual": dict(algo="residual", scenario="a", hidden=(8,), pretrained="src-raw", env=SHORT),
     "zero-shot": dict(algo="zero-shot", scenario="e", hidden=(8,), pretrained="src-biom", env=SHORT),
     "ft-sac": dict(algo="ft-sac", scenario="b", hidden=(16, 16), pretrained="src-raw", env=SHORT),
+    "actions": dict(algo="sac", scenario="c", hidden=(8,),
+                    env={"action_history": 2, "randomize": (("latency", 0, 2),), **SHORT}),
 }
 """Each case costs a compile of its init and one of its recording (10-30 s on a loaded 2-core
 machine): src-raw and t-sac run in the fast lane, the others are marked slow."""
@@ -121,7 +124,8 @@ PARITY = [("src-raw", 0, "ccw-inf"), pytest.param("t-sac", 1, "cw-zero", marks=S
           pytest.param("lt-sac", 1, "ccw-inf", marks=SLOW),
           pytest.param("residual", 0, "ccw-zero", marks=SLOW),
           pytest.param("zero-shot", 0, "cw-zero", marks=SLOW),
-          pytest.param("ft-sac", 0, "ccw-inf", marks=SLOW)]
+          pytest.param("ft-sac", 0, "ccw-inf", marks=SLOW),
+          pytest.param("actions", 0, "cw-zero", marks=SLOW)]
 
 
 @pytest.mark.parametrize("name, run, convention", PARITY)

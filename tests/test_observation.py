@@ -10,6 +10,7 @@ import pytest
 
 import envs
 from envs import lidar
+from envs.bounds import observation_bounds
 from hypothesis import given, settings, strategies as st
 
 from envs.observation import (DYNAMIC_REGIONS, STATIC_REGIONS, bitonic_sort, make_observer,
@@ -271,3 +272,18 @@ def test_make_observer_rejects_unknown_mode_and_layout():
         make_observer("depth", ANGLES8)
     with pytest.raises(ValueError, match="'spiral'"):
         make_observer("biom", ANGLES8, layout="spiral")
+
+
+def test_past_actions_sit_between_the_scans_and_the_tail_newest_first():
+    env = envs.make("a", action_history=2, episode_pairs=8)
+    plain = envs.make("a", episode_pairs=8)
+    assert env.observation_size == plain.observation_size + 4
+    state, base = env.reset(jax.random.key(0)), plain.reset(jax.random.key(0))
+    np.testing.assert_array_equal(np.asarray(state.obs[41:45]), [-1.0, 0.0, -1.0, 0.0])  # stops
+    for a in ([0.5, -0.25], [1.0, 0.75], [7.0, float("nan")]):  # the last one is sanitised
+        state, base = env.step(state, jnp.array(a)), plain.step(base, jnp.array(a))
+    np.testing.assert_allclose(np.asarray(state.obs[41:45]), [1.0, 0.0, 1.0, 0.75])
+    other = np.delete(np.asarray(state.obs), np.s_[41:45])
+    np.testing.assert_allclose(other, np.asarray(base.obs), atol=1e-6)  # the rest unchanged
+    low, high = observation_bounds(env)
+    assert (low[41:45] == -1).all() and (high[41:45] == 1).all() and low[-4] == -1

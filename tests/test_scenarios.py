@@ -9,7 +9,7 @@ import pytest
 from scipy import ndimage
 
 import envs
-from envs import scenarios
+from envs import scenarios, worlds
 from envs.freespace import is_connected
 from envs.scene import Slots, build_scene, mover_positions, slots_of
 
@@ -55,24 +55,27 @@ def test_is_connected_detects_a_dividing_wall(gap, connected, ref):
 
 
 def test_random_layouts_are_connected_and_sized(ref):
-    layouts = scenarios.random_specs(6, 4, 3, 2, seed=7, robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    layouts = worlds.random_specs(6, ("open",), 0.5, (4, 3, 2), seed=7, robot_radius=ROBOT_RADIUS,
+                                  clearance=CLEARANCE)
     assert len(layouts) == 6
     for spec in layouts:
         assert len(spec["static"]["circles"]) == 4 and len(spec["static"]["boxes"]) == 3
         assert len(spec["dynamic"]) == 2
         assert independent_connected(spec, ref)
     # the pool is reproducible from its seed and differs across seeds
-    again = scenarios.random_specs(6, 4, 3, 2, seed=7, robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    again = worlds.random_specs(6, ("open",), 0.5, (4, 3, 2), seed=7, robot_radius=ROBOT_RADIUS,
+                                clearance=CLEARANCE)
     assert again == layouts
-    other = scenarios.random_specs(6, 4, 3, 2, seed=8, robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    other = worlds.random_specs(6, ("open",), 0.5, (4, 3, 2), seed=8, robot_radius=ROBOT_RADIUS,
+                                clearance=CLEARANCE)
     assert other != layouts
 
 
 def test_random_layouts_with_too_many_obstacles_raise():
     # 100 circles leave the free space in pieces (seed 0, 2 tries): an error naming the count
-    with pytest.raises(ValueError, match="100 circles"):
-        scenarios.random_specs(1, 100, 0, 0, seed=0, robot_radius=ROBOT_RADIUS,
-                               clearance=CLEARANCE, max_tries=2)
+    with pytest.raises(ValueError, match=r"no connected open layout \(counts \(100, 0, 0\)"):
+        worlds.random_specs(1, ("open",), 0.5, (100, 0, 0), seed=0, robot_radius=ROBOT_RADIUS,
+                            clearance=CLEARANCE, max_tries=2)
 
 
 # ------------------------------------------------------------------- episode starts and goals
@@ -246,3 +249,63 @@ def test_loop_lies_on_its_polyline(name, index, specs, positions):
     perimeter = np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1).sum()
     lap = np.asarray(positions(movers, jnp.zeros(6), jnp.array([perimeter / m["v"]], jnp.float32)))[0, index]
     np.testing.assert_allclose(lap, pts[0], atol=1e-4)
+
+
+# ------------------------------------------------------------------- world families
+@pytest.mark.parametrize("family", worlds.NAMES)
+@pytest.mark.parametrize("difficulty", [0.0, 1.0])
+def test_world_families_are_connected_by_an_independent_check(family, difficulty, ref):
+    layouts = worlds.random_specs(4, (family,), difficulty, (3, 3, 2), seed=11,
+                                  robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    assert [s["description"] for s in layouts] == [family if family != "open" else "random"] * 4
+    for spec in layouts:
+        assert independent_connected(spec, ref)
+
+
+def _wall_gaps(spec):
+    """Widths (m) of the openings between collinear wall boxes of a ``walls`` layout."""
+    boxes = np.array(spec["static"]["boxes"])
+    gaps = []
+    for horizontal in (True, False):
+        walls = boxes[(boxes[:, 2] > boxes[:, 3]) == horizontal]
+        at, along, length = (walls[:, 1], walls[:, 0], walls[:, 2]) if horizontal else \
+            (walls[:, 0], walls[:, 1], walls[:, 3])
+        for level in np.unique(np.round(at, 6)):
+            on = np.isclose(at, level)
+            lo, hi = np.sort(along[on] - length[on] / 2), np.sort(along[on] + length[on] / 2)
+            gaps += list(lo[1:] - hi[:-1])
+    return np.array(gaps)
+
+
+@pytest.mark.parametrize("difficulty, lo, hi", [(0.0, 0.9, 1.1), (1.0, 0.4, 0.5)])
+def test_wall_gaps_narrow_with_difficulty_down_to_those_of_c(difficulty, lo, hi):
+    layouts = worlds.random_specs(8, ("walls",), difficulty, (0, 0, 0), seed=3,
+                                  robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    gaps = np.concatenate([_wall_gaps(s) for s in layouts])
+    assert len(gaps) >= 8 and gaps.min() >= lo - 1e-9 and gaps.max() <= hi + 1e-9
+    walls = [len(s["static"]["boxes"]) for s in layouts]
+    assert (min(walls) >= 6) if difficulty == 1.0 else (max(walls) <= 3)
+
+
+def test_harder_worlds_hold_more_traps_and_movers():
+    def count(family, d, what):
+        layouts = worlds.random_specs(6, (family,), d, (0, 0, 0), seed=5,
+                                      robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+        return [len(s["dynamic"]) if what == "movers" else len(s["static"]["boxes"]) for s in layouts]
+    assert count("deadends", 0.0, "boxes") == [3] * 6 and count("deadends", 1.0, "boxes") == [9] * 6
+    assert count("movers", 0.0, "movers") == [2] * 6 and count("movers", 1.0, "movers") == [6] * 6
+
+
+def test_a_mixed_pool_cycles_families_and_a_held_out_seed_shares_no_layout():
+    train = envs.make("random", worlds="walls,rooms,movers", random_layouts=6, episode_pairs=4)
+    held = envs.make("random", worlds="walls,rooms,movers", random_layouts=6, layout_seed=1000,
+                     episode_pairs=4)
+    assert [s["description"] for s in train.specs] == ["walls", "rooms", "movers"] * 2
+    assert not any(s == t for s in train.specs for t in held.specs)
+
+
+def test_bad_world_options_raise_naming_them():
+    with pytest.raises(ValueError, match="worlds 'maze' is unknown; allowed: open, walls"):
+        envs.make("random", worlds="walls,maze")
+    with pytest.raises(ValueError, match="difficulty = 1.5 must be in"):
+        envs.make("random", difficulty=1.5)

@@ -1,0 +1,213 @@
+"""One policy for unseen arenas and a real sensor (issue 14): SAC with the ``recipe`` preset trained
+on procedural pools (``envs.worlds``), with and without a learnability curriculum
+(``lt_sac.curriculum``) and per-episode domain randomisation (``envs.fidelity``), then tested
+without further training (``lt_sac.pool_evaluation``):
+
+- on a held-out pool of every family (``layout_seed`` 1000, never a training seed; the arenas
+  (a)-(f) are in no training pool), randomisation off and on: success and CVaR-10% over layouts;
+- zero-shot on each of (a)-(f), randomisation off and on;
+- which imperfection costs most: the policies on (c) and (f) with each option of the
+  randomisation alone, at the top of its range.
+
+Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said):
+
+- ``open``: the original ``random`` layouts (circles, boxes, movers), uniform sampling;
+- ``mixed``: every family (open, walls, rooms, deadends, movers), uniform;
+- ``mixed, curriculum``: the same, layouts sampled by learnability;
+- ``mixed, DR``: every family, uniform, randomisation on in training;
+- ``mixed, DR, curriculum``: both;
+- ``mixed, DR, last action``: randomisation on, the last commanded action in the observation
+  (``action_history = 1``: with a step of latency, the command not yet executed);
+- the last one with the budget of the issue's target, about 10 minutes of one training command:
+  1 M env steps with the learning rate decayed to 10% (``LONG``), or 128 x 2 networks for
+  450 k steps (``LONG_WIDE``).
+
+Inputs: the observation always carries the previous executed (v, w); a scan history was not part
+of this grid (a history of 3 cost 3-4x the wall-clock per cell in experiments/recipe.py).
+
+    python -m experiments.generalist [--quick]
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from envs.scenarios import NAMES as ARENAS
+from envs.worlds import NAMES as FAMILIES
+from experiments.common import PAPER_REWARD, QUICK, Budget, Cell, parser, setup, train_cells, \
+    write_table, write_timing
+from lt_sac.checkpoint import write_atomic
+from lt_sac.pool_evaluation import evaluate_pool
+from lt_sac.runfolder import SUMMARY, read_config
+from lt_sac.scoring import mean_ci95
+from lt_sac.sweep import Sweep, enable_cache
+
+STEPS = 250_000
+LAYOUTS = 40
+HELD_OUT_SEED = 1000
+MIXED = ",".join(FAMILIES)
+RANDOMIZE = (("lidar_noise", 0.0, 0.02), ("dropout", 0.0, 0.05), ("latency", 0, 1),
+             ("motor_noise", 0.0, 0.1), ("coupling", 0.0, 1.0))
+"""The randomisation of the issue's target: LiDAR noise up to 0.02 m, up to 5% dropouts, up to
+one step of latency, motor noise up to 10%, wheel coupling of any strength."""
+ALONE = tuple((name, ((name, hi, hi),)) for name, _, hi in RANDOMIZE)
+"""Each imperfection alone at the top of its range, for the sensitivity table."""
+
+LONG = (("total_steps", 1_000_000), ("lr_end", 0.1))
+"""The one training command of the issue's target (about 10 minutes on 2 cores): 4x the steps,
+the learning rate decayed linearly to 10%."""
+LONG_WIDE = (("total_steps", 450_000), ("lr_end", 0.1), ("hidden", (128, 128)))
+"""The same wall-clock spent on wider networks and fewer steps."""
+
+FULL = Budget(seeds=5, steps=STEPS, pretrain_episodes=1, pretrain_steps=1, trials=100,
+              scenarios=ARENAS, preset="recipe", env=(("random_layouts", LAYOUTS),),
+              path_test=False)
+QUICK_BUDGET = dataclasses.replace(QUICK, preset="recipe")
+
+
+def cells(quick: bool = False) -> list[Cell]:
+    """The training setups (the quick budget's: two of them)."""
+    dr = (("randomize", RANDOMIZE),)
+    learn = (("curriculum", "learnability"),)
+    mixed = (("worlds", MIXED),)
+    actions = (("action_history", 1),)
+    grid = [Cell("generalist-open", "random", "sac", env=(("worlds", "open"),), label="open"),
+            Cell("generalist-mixed", "random", "sac", env=mixed, label="mixed"),
+            Cell("generalist-mixed-curriculum", "random", "sac", env=mixed, config=learn,
+                 label="mixed, curriculum"),
+            Cell("generalist-mixed-dr", "random", "sac", env=mixed + dr, label="mixed, DR"),
+            Cell("generalist-mixed-dr-curriculum", "random", "sac", env=mixed + dr, config=learn,
+                 label="mixed, DR, curriculum"),
+            Cell("generalist-mixed-dr-actions", "random", "sac", env=mixed + dr + actions,
+                 label="mixed, DR, last action"),
+            Cell("generalist-long", "random", "sac", env=mixed + dr + actions, config=LONG,
+                 label="mixed, DR, last action, 1 M steps, lr decay"),
+            Cell("generalist-long-wide", "random", "sac", env=mixed + dr + actions,
+                 config=LONG_WIDE, label="mixed, DR, last action, 128 x 2, 450 k steps, lr decay")]
+    return [grid[1], grid[5]] if quick else grid
+
+
+def tests(budget: Budget, quick: bool) -> list[tuple[str, str, tuple, int]]:
+    """(name, scenario, env options, trials per layout) of every test of every cell."""
+    layouts = dict(budget.env).get("random_layouts", LAYOUTS)
+    held = (("worlds", MIXED), ("layout_seed", HELD_OUT_SEED), ("random_layouts", layouts))
+    per_arena = 4 if quick else 100
+    per_layout = 2 if quick else 10
+    off, on = (("randomize", ()),), (("randomize", RANDOMIZE),)  # replacing the run's own
+    out = [("held-out", "random", held + off, per_layout),
+           ("held-out-dr", "random", held + on, per_layout)]
+    for arena in budget.scenarios[:1] if quick else budget.scenarios:
+        out += [(arena, arena, off, per_arena), (f"{arena}-dr", arena, on, per_arena)]
+    for arena in [a for a in ("c", "f") if a in budget.scenarios] or list(budget.scenarios[-1:]):
+        out += [(f"{arena}-{name}", arena, (("randomize", ranges),), per_arena)
+                for name, ranges in (ALONE[1:3] if quick else ALONE)]
+    return out
+
+
+def pool_reports(c: Cell, budget: Budget, runs: Path, quick: bool) -> dict[str, dict[str, Any]]:
+    """Every test's ``evaluate_pool`` report of cell ``c``, cached in its folder as
+    ``pools.json`` (reused while newer than the run's summary and made by the same tests)."""
+    run_dir = runs / c.name
+    cache = run_dir / "pools.json"
+    todo = tests(budget, quick)
+    made_by = json.loads(json.dumps(todo))  # as JSON reads it back: lists
+    if cache.is_file() and cache.stat().st_mtime >= (run_dir / SUMMARY).stat().st_mtime:
+        cached = json.loads(cache.read_text())
+        if cached.get("tests") == made_by:
+            return cached["reports"]
+    saved = read_config(run_dir)
+    trained = Sweep(saved.config, saved.runs)
+    reports = {}
+    for name, scenario, env, per_layout in todo:
+        t0 = time.time()
+        reports[name] = evaluate_pool(run_dir, scenario, env, per_layout, trained=trained)
+        print(f"  {c.name} on {name}: S {reports[name]['success']:.3f} "
+              f"({time.time() - t0:.0f} s)", flush=True)
+    write_atomic(cache, json.dumps({"tests": made_by, "reports": reports}, indent=1).encode())
+    return reports
+
+
+def _cell(report: dict, key: str) -> tuple[float, float]:
+    return mean_ci95([r[key] for r in report["runs"]])
+
+
+def rows_of(cs: Sequence[Cell], reports: dict[str, dict], runs: Path,
+            names: Sequence[str], keys: Sequence[str]) -> list[dict[str, Any]]:
+    rows = []
+    for c in cs:
+        summary = json.loads((runs / c.name / SUMMARY).read_text())
+        row: dict[str, Any] = {"scenario": c.scenario, "label": c.label, "seeds": len(reports[c.name][names[0]]["runs"]),
+                               "train_s": summary.get("wall_time", float("nan")),
+                               "start_s": summary.get("startup_s", float("nan"))}
+        for name in names:
+            for key in keys:
+                row[f"{name}_{key}"], row[f"{name}_{key}_ci95"] = _cell(reports[c.name][name], key)
+        rows.append(row)
+    return rows
+
+
+def family_rows(cs: Sequence[Cell], reports: dict[str, dict]) -> list[dict[str, Any]]:
+    """Per training setup, the held-out success of each world family (DR off and on): the pool's
+    layout i is of family ``FAMILIES[i % len(FAMILIES)]``, as ``envs.worlds`` cycles them."""
+    rows = []
+    for c in cs:
+        row: dict[str, Any] = {"scenario": c.scenario, "label": c.label}
+        for test in ("held-out", "held-out-dr"):
+            per = np.array([r["per_layout"] for r in reports[c.name][test]["runs"]])  # (runs, S)
+            for i, family in enumerate(FAMILIES):
+                key, of_family = f"{test}_{family}", per[:, i::len(FAMILIES)]
+                row[key], row[f"{key}_ci95"] = mean_ci95(of_family.mean(axis=1)) \
+                    if of_family.size else (float("nan"), float("nan"))
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    p = parser("Generalist: procedural worlds, randomisation, curriculum")
+    args = p.parse_args(argv)
+    if args.preset not in (None, "recipe"):
+        p.error(f"--preset {args.preset}: the generalist trains with the recipe preset")
+    args.preset = None  # not a subfolder: this entry point has one learner
+    _, out, runs = setup(args)  # the results and runs folders; the budget is this file's
+    budget = QUICK_BUDGET if args.quick else FULL
+    if args.reward == "paper":
+        budget = dataclasses.replace(budget, env=budget.env + PAPER_REWARD)
+    t0 = time.time()
+    enable_cache()
+    cs = cells(args.quick)
+    trained = train_cells(cs, budget, runs, args.jobs)
+    reports = {c.name: pool_reports(c, budget, runs, args.quick) for c in cs}
+    names = [t[0] for t in tests(budget, args.quick)]
+
+    held = rows_of(cs, reports, runs, ["held-out", "held-out-dr"], ["success", "cvar"])
+    write_table(held, [("label", "training", 0), ("seeds", "seeds", 0),
+                       ("held-out_success", "S, DR off", 3), ("held-out_cvar", "CVaR-10%, DR off", 3),
+                       ("held-out-dr_success", "S, DR on", 3), ("held-out-dr_cvar", "CVaR-10%, DR on", 3),
+                       ("train_s", "train s", 0), ("start_s", "start s", 0)],
+                out / "generalist", "Held-out layouts (every family, layout_seed 1000)")
+    families = family_rows(cs, reports)
+    write_table(families, [("label", "training", 0)] + [
+        (f"{t}_{f}", f"{f}{', DR on' if t.endswith('dr') else ''}", 2)
+        for t in ("held-out", "held-out-dr") for f in FAMILIES],
+        out / "generalist_families", "Held-out success per world family, DR off and on")
+    arena_names = [n for n in names if n.removesuffix("-dr") in budget.scenarios]
+    zero = rows_of(cs, reports, runs, arena_names, ["success"])
+    write_table(zero, [("label", "training", 0)] + [(f"{n}_success", n, 2) for n in arena_names],
+                out / "generalist_zero_shot", "Zero-shot success on (a)-(f): DR off, DR on (-dr)")
+    alone = [n for n in names if n not in arena_names and not n.startswith("held-out")]
+    sens = rows_of(cs, reports, runs, alone, ["success"])
+    write_table(sens, [("label", "training", 0)] + [(f"{n}_success", n, 2) for n in alone],
+                out / "generalist_sensitivity", "Each imperfection alone at its maximum")
+    write_timing(out, "generalist", time.time() - t0, replace=trained > 0)
+    print(f"generalist: {out / 'generalist'}.md ({time.time() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
