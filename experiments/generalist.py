@@ -18,6 +18,7 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
 - ``mixed, DR, curriculum``: both;
 - ``mixed, DR, last action``: randomisation on, the last commanded action in the observation
   (``action_history = 1``: with a step of latency, the command not yet executed);
+- ``walls only``: the family that fails in the mixed pool, alone (is it learnable at all?);
 - the last one with the budget of the issue's target, about 10 minutes of one training command:
   1 M env steps with the learning rate decayed to 10% (``LONG``), or 128 x 2 networks for
   450 k steps (``LONG_WIDE``).
@@ -86,6 +87,8 @@ def cells(quick: bool = False) -> list[Cell]:
                  label="mixed, DR, curriculum"),
             Cell("generalist-mixed-dr-actions", "random", "sac", env=mixed + dr + actions,
                  label="mixed, DR, last action"),
+            Cell("generalist-walls", "random", "sac", env=(("worlds", "walls"),),
+                 label="walls only"),
             Cell("generalist-long", "random", "sac", env=mixed + dr + actions, config=LONG,
                  label="mixed, DR, last action, 1 M steps, lr decay"),
             Cell("generalist-long-wide", "random", "sac", env=mixed + dr + actions,
