@@ -69,13 +69,16 @@ def test_queue_executes_the_action_of_k_steps_ago():
         assert executed == [0.0] * k + [float(i + 1) for i in range(6 - k)]
 
 
-def _drive(env, actions, key=0):
-    state = env.reset(jax.random.key(key))
-    poses = []
-    for a in actions:
-        state = env.step(state, jnp.asarray(a, jnp.float32))
-        poses.append(np.asarray(state.pipeline_state.pose))
-    return state, np.stack(poses)
+def _drive(env, actions, keys):
+    """Poses (keys, T, 3) after each of ``actions`` from resets with ``keys`` (ints), and each
+    run's drawn latency; one compile per env."""
+    def run(key):
+        state = env.reset(key)
+        final, poses = jax.lax.scan(lambda s, a: (env.step(s, a),) * 2, state,
+                                    jnp.asarray(actions, jnp.float32))
+        return poses.pipeline_state.pose, state.pipeline_state.fidelity.latency
+    poses, latency = jax.jit(jax.vmap(run))(jax.vmap(jax.random.key)(jnp.asarray(keys)))
+    return np.asarray(poses), np.asarray(latency)
 
 
 ACTIONS = [(1.0, 0.5), (0.5, -1.0), (1.0, 1.0), (-0.2, 0.3), (0.8, 0.0), (1.0, -0.6)]
@@ -83,23 +86,19 @@ STOP = (-1.0, 0.0)
 
 
 def test_latency_of_two_steps_drives_the_actions_two_steps_late():
-    late = envs.make("a", latency=2, episode_pairs=8)
-    prompt = envs.make("a", episode_pairs=8)
-    _, got = _drive(late, ACTIONS)
-    _, want = _drive(prompt, [STOP, STOP] + ACTIONS[:-2])
+    got, _ = _drive(envs.make("a", latency=2, episode_pairs=8), ACTIONS, [0])
+    want, _ = _drive(envs.make("a", episode_pairs=8), [STOP, STOP] + ACTIONS[:-2], [0])
     np.testing.assert_allclose(got, want, atol=1e-6)
 
 
 def test_a_randomised_latency_behaves_like_the_static_option_of_its_value():
-    env = envs.make("a", randomize=(("latency", 0, 2),), episode_pairs=8)
-    seen = set()
-    for key in range(12):
-        state, got = _drive(env, ACTIONS, key)
-        k = int(env.reset(jax.random.key(key)).pipeline_state.fidelity.latency)
-        seen.add(k)
-        _, want = _drive(envs.make("a", latency=k, episode_pairs=8), ACTIONS, key)
-        np.testing.assert_allclose(got, want, atol=1e-6)
-    assert seen == {0, 1, 2}
+    keys = list(range(12))
+    got, latency = _drive(envs.make("a", randomize=(("latency", 0, 2),), episode_pairs=8), ACTIONS,
+                          keys)
+    assert set(latency.tolist()) == {0, 1, 2}
+    for k in (0, 1, 2):
+        want, _ = _drive(envs.make("a", latency=k, episode_pairs=8), ACTIONS, keys)
+        np.testing.assert_allclose(got[latency == k], want[latency == k], atol=1e-6)
 
 
 def test_dropouts_read_range_max_at_their_rate():

@@ -278,10 +278,15 @@ def test_past_actions_sit_between_the_scans_and_the_tail_newest_first():
     env = envs.make("a", action_history=2, episode_pairs=8)
     plain = envs.make("a", episode_pairs=8)
     assert env.observation_size == plain.observation_size + 4
-    state, base = env.reset(jax.random.key(0)), plain.reset(jax.random.key(0))
-    np.testing.assert_array_equal(np.asarray(state.obs[41:45]), [-1.0, 0.0, -1.0, 0.0])  # stops
-    for a in ([0.5, -0.25], [1.0, 0.75], [7.0, float("nan")]):  # the last one is sanitised
-        state, base = env.step(state, jnp.array(a)), plain.step(base, jnp.array(a))
+    actions = jnp.array([[0.5, -0.25], [1.0, 0.75], [7.0, jnp.nan]])  # the last one is sanitised
+
+    def run(e):
+        first = e.reset(jax.random.key(0))
+        return first.obs, jax.lax.scan(lambda s, a: (e.step(s, a), None), first, actions)[0]
+
+    first, state = jax.jit(lambda: run(env))()
+    base = jax.jit(lambda: run(plain))()[1]
+    np.testing.assert_array_equal(np.asarray(first[41:45]), [-1.0, 0.0, -1.0, 0.0])  # stops
     np.testing.assert_allclose(np.asarray(state.obs[41:45]), [1.0, 0.0, 1.0, 0.75])
     other = np.delete(np.asarray(state.obs), np.s_[41:45])
     np.testing.assert_allclose(other, np.asarray(base.obs), atol=1e-6)  # the rest unchanged
