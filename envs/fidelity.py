@@ -17,7 +17,8 @@ Where they come from (``spec_of``): the static options of ``EnvConfig`` (``lidar
 ``dropout``, ``latency``, ``motor_noise``, ``wheel_coupling``, ``accel_limits``) fix a value for
 every episode, and ``EnvConfig.randomize`` = ((name, lo, hi), ...) replaces a value by a uniform
 draw per episode from [lo, hi] (latency: an integer in lo..hi; accel: the linear limit, the angular
-one scaled by w_max / v_max, i.e. the same time to full speed). An effect that no episode can have
+one in the ratio of the static ``accel_limits`` when given, else of w_max / v_max, i.e. the same
+time to full speed). An effect that no episode can have
 is compiled out (``Spec.on``), so the defaults cost nothing.
 """
 from __future__ import annotations
@@ -85,8 +86,6 @@ def spec_of(config) -> Spec:
         if name == "accel" and lo == 0:
             raise ValueError("randomize accel: lo must be > 0 (m/s^2)")
         ranges[name] = (float(lo), float(hi))
-        if name == "accel" and accel is None:
-            ratio = config.w_max / config.v_max
     return Spec(tuple(ranges[k] for k in NAMES), float(ratio), int(ranges["latency"][1]))
 
 
@@ -97,13 +96,21 @@ def draw(key: jax.Array, spec: Spec) -> Fidelity:
     hi = jnp.array([r[1] for r in spec.ranges], jnp.float32)
     value = lo + (hi - lo) * u
     i = NAMES.index
-    latency = jnp.minimum(jnp.floor(lo[i("latency")] + (hi[i("latency")] - lo[i("latency")] + 1)
-                                    * u[i("latency")]), hi[i("latency")]).astype(jnp.int32)
+    k_lo, k_hi = spec.ranges[i("latency")]
+    latency = jnp.minimum(jnp.floor(k_lo + (k_hi - k_lo + 1) * u[i("latency")]), k_hi)
     accel = value[i("accel")]
     return Fidelity(lidar_noise=value[i("lidar_noise")], dropout=value[i("dropout")],
-                    latency=latency, motor_noise=value[i("motor_noise")],
+                    latency=latency.astype(jnp.int32), motor_noise=value[i("motor_noise")],
                     coupling=value[i("coupling")],
                     accel=jnp.stack([accel, accel * spec.accel_ratio]))
+
+
+def actuator_options(fidelity: Fidelity, spec: Spec) -> tuple:
+    """(coupling, accel limits, motor noise) for ``envs.robot.apply_actuators``: this episode's
+    values, or the Python False / None / 0.0 that compile an effect out when no episode has it."""
+    return (fidelity.coupling if spec.on("coupling") else False,
+            fidelity.accel if spec.on("accel") else None,
+            fidelity.motor_noise if spec.on("motor_noise") else 0.0)
 
 
 def corrupt_scan(key: jax.Array, ranges: jnp.ndarray, fidelity: Fidelity, spec: Spec,

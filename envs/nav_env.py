@@ -127,7 +127,7 @@ class NavEnv(Env):
         episode's is); later episodes draw theirs."""
         key, k_episode = jax.random.split(rng)
         sim, centres = self._new_episode(k_episode, key, jnp.zeros((), jnp.int32),
-                                         self._uniform_cdf(), scene_id)
+                                         self._initial_cdf(), scene_id)
         sim, obs = self._observe(sim, centres, jnp.ones((), bool), None)
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=sim, obs=obs, reward=zero, done=zero,
@@ -145,11 +145,9 @@ class NavEnv(Env):
         act = robot.sanitize_action(jnp.asarray(action, jnp.float32))
         spec, fid = self.fidelity_spec, sim.fidelity
         command, pending = fidelity.delay(sim.pending, act, fid.latency, spec)
-        vel = robot.apply_actuators(
-            robot.action_to_velocity(command, cfg.v_max, cfg.w_max), sim.vel, k_motor, cfg.dt,
-            cfg.v_max, fid.coupling if spec.on("coupling") else False,
-            fid.accel if spec.on("accel") else None,
-            fid.motor_noise if spec.on("motor_noise") else 0.0)
+        vel = robot.apply_actuators(robot.action_to_velocity(command, cfg.v_max, cfg.w_max),
+                                    sim.vel, k_motor, cfg.dt, cfg.v_max,
+                                    *fidelity.actuator_options(fid, spec))
         pose = robot.integrate(sim.pose, vel, cfg.dt)
         step = sim.step + 1
         centres = mover_positions(scene.movers, sim.mover_offset, step * cfg.dt)
@@ -225,7 +223,9 @@ class NavEnv(Env):
                 "episode_length": jnp.asarray(episode_length, jnp.int32),
                 "episode_scene": jnp.asarray(scene_id, jnp.int32)}
 
-    def _uniform_cdf(self) -> jnp.ndarray:
+    def _initial_cdf(self) -> jnp.ndarray:
+        """``SimState.scene_cdf`` of a reset: uniform over the pool with ``weighted_scenes`` (a
+        curriculum rewrites it), else (0,), which draws uniformly without it."""
         n_scenes = self.pairs.shape[0] if self.config.weighted_scenes else 0
         return (jnp.arange(n_scenes) + 1.0) / max(n_scenes, 1)
 

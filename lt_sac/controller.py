@@ -32,9 +32,9 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
 
 The observation (``envs.observation``) is ``[scan features x history, actions x m, heading / pi,
 distance / diagonal, v / v_max, w / w_max]``, the ``m`` past actions this controller commanded
-(in [-1, 1], newest first; the stop action (-1, 0) before the first, as at an episode's start). Scan features: ``raw``, the ranges at the policy's
-beams over ``range_max``; ``biom``, per region min, mean, 2 x population standard deviation and
-median of those ranges over ``range_max``. heading = angle to the goal minus yaw, wrapped to
+(in [-1, 1], newest first; the stop action (-1, 0) before the first, as at an episode's start).
+Scan features: ``raw``, the ranges at the policy's beams over ``range_max``; ``biom``, per region
+min, mean, 2 x population standard deviation and median of those ranges over ``range_max``. heading = angle to the goal minus yaw, wrapped to
 [-pi, pi); (v, w) the velocity the robot drove over the last period (odometry's twist).
 
 Scans arrive in any convention: beam ``i`` of a scan points at ``angle_min + i * angle_increment``
@@ -397,11 +397,10 @@ class Controller:
             self.history = np.broadcast_to(features, (obs["history"], features.size)).copy()
         else:
             self.history = np.concatenate([features[None], self.history[:-1]], axis=0)
-        o = observation(self.policy, self.history, pose, vel, goal,
-                        self.actions if self.policy.actions else None)
+        o = observation(self.policy, self.history, pose, vel, goal, self.actions)
         a = act(self.policy, o)
-        if self.policy.actions:
-            self.actions = np.concatenate([np.clip(a, -1.0, 1.0)[None], self.actions[:-1]])
+        pushed = np.concatenate([np.clip(a, -1.0, 1.0)[None], self.actions])
+        self.actions = pushed[:self.policy.actions]
         v, w = velocity(self.policy, a)
         return Command(float(np.clip(v, -self.v_limit, self.v_limit)),
                        float(np.clip(w, -self.w_limit, self.w_limit)), None, a, o)
