@@ -34,6 +34,12 @@ learner of the (a), (c) and (f) runs; ``--preset fast`` measures the ``fast`` pr
   time to 0.9 and 0.95 and the success pooled over the evaluations of the run's last minute.
 - (a), ``paper`` preset (256 x 2, lr 1e-4, one env, reward as written), seed 0: best eval success
   within ``--budget-paper`` (300 s); its chunks are 5,000 iterations (``--paper-chunk``).
+- transfer, for comparison: FT-SAC, the best transfer method on (c) and (f) with the recipe
+  (experiments/results/recipe/table4.md), on (c) from an L-SAC source trained on (a) and on (f)
+  from one trained on (d), seeds 0-4 vmapped, a ``--budget-cf`` run each, read as the (c) / (f)
+  runs. Each source is one ``python -m lt_sac.train --algo l-sac`` run of ``--source-episodes``
+  (1500, the paper's pretraining) in a fresh process before the timed run; its wall-clock is
+  reported apart (``sources``), not in the transfer run's.
 
 Targets (issue 13; ``TARGETS``), checked on the full budgets and printed with the measured
 figure: (a) every seed at 0.9 within 12 s of wall-clock including the cold compile, and no
@@ -77,11 +83,14 @@ DEFAULT_OUT = ROOT / "benchmarks" / "results" / "learning.json"
 THRESHOLD = 0.9
 HIGH = 0.95
 MINUTE = 60.0
-RUN_GROUPS = ("a_seeds", "a_vmap", "cf", "paper")
+RUN_GROUPS = ("a_seeds", "a_vmap", "cf", "paper", "transfer")
 FULL = dict(budget_a=360.0, budget_cf=120.0, budget_paper=300.0, seeds=3, vmap_seeds=8,
-            cf_seeds=5, eval_trials=100, paper_chunk=None, fast_chunk=None)
+            cf_seeds=5, eval_trials=100, paper_chunk=None, fast_chunk=None, source_episodes=1500)
 QUICK = dict(budget_a=25.0, budget_cf=15.0, budget_paper=30.0, seeds=1, vmap_seeds=2,
-             cf_seeds=2, eval_trials=20, paper_chunk=300, fast_chunk=200)
+             cf_seeds=2, eval_trials=20, paper_chunk=300, fast_chunk=200, source_episodes=30)
+TRANSFER = dict(algo="ft-sac", source_algo="l-sac", sources=(("c", "a"), ("f", "d")))
+"""The transfer runs: FT-SAC (best on (c) and (f) in experiments/results/recipe/table4.md) from
+L-SAC sources, (target, source arena)."""
 TARGETS = dict(a_wall_s_to_090=12.0, a_min_after_first_minute=0.9, cf_wall_s_to_095=60.0,
                cf_pooled_last_minute=0.97)
 """Issue 13's targets: (a) every seed at 0.9 within 12 s (cold compile included) and never below
@@ -109,6 +118,8 @@ def worker(spec: dict) -> dict:
                      total_steps=10 ** 9)
     if spec.get("chunk_iterations"):
         overrides["chunk_iterations"] = spec["chunk_iterations"]
+    if spec.get("pretrained"):
+        overrides.update(algo=spec["algo"], pretrained=spec["pretrained"])
     cfg = make_config(spec["preset"], **overrides)
     n_seeds = spec["vmap_seeds"]
     budget = spec["budget_s"]
@@ -241,11 +252,12 @@ def targets(result: dict) -> list:
           TARGETS["a_wall_s_to_090"], False)
     check("(a) min eval after the first minute", a_runs, lambda p: p["min_after_first_minute"],
           TARGETS["a_min_after_first_minute"], True)
-    for arena in ("c", "f"):
-        runs = [r for r in ok if r["spec"]["group"] == "cf" and r["spec"]["scenario"] == arena]
-        check(f"({arena}) s to 0.95, compile included", runs, lambda p: p["wall_s_to_high"],
+    for group, arena in (("cf", "c"), ("cf", "f"), ("transfer", "c"), ("transfer", "f")):
+        runs = [r for r in ok if r["spec"]["group"] == group and r["spec"]["scenario"] == arena]
+        how = f", {TRANSFER['algo']} from its source" if group == "transfer" else ""
+        check(f"({arena}) s to 0.95, compile included{how}", runs, lambda p: p["wall_s_to_high"],
               TARGETS["cf_wall_s_to_095"], False)
-        check(f"({arena}) pooled, last minute", runs, lambda p: p["pooled_last_minute"],
+        check(f"({arena}) pooled, last minute{how}", runs, lambda p: p["pooled_last_minute"],
               TARGETS["cf_pooled_last_minute"], True)
     return out
 
@@ -272,7 +284,29 @@ def plan(args) -> list:
         specs.append(dict(base, name="a-paper-seed0", group="paper", scenario="a", preset="paper",
                           seed=0, vmap_seeds=0, budget_s=args.budget_paper,
                           chunk_iterations=args.paper_chunk))
+    if "transfer" in args.runs:
+        for sc, source in TRANSFER["sources"]:
+            specs.append(dict(base, name=f"{sc}-{TRANSFER['algo']}-vmap{args.cf_seeds}",
+                              group="transfer", scenario=sc, preset=args.preset, seed=0,
+                              vmap_seeds=args.cf_seeds, budget_s=args.budget_cf,
+                              chunk_iterations=args.fast_chunk, algo=TRANSFER["algo"],
+                              source=source))
     return specs
+
+
+def train_source(arena: str, args, folder: Path) -> dict:
+    """One ``python -m lt_sac.train`` source run (``TRANSFER['source_algo']`` on ``arena``, seed
+    0, ``--source-episodes`` episodes, the compilation cache off) into ``folder``; its wall-clock
+    with the process start."""
+    cmd = [sys.executable, "-m", "lt_sac.train", "--scenario", arena, "--algo",
+           TRANSFER["source_algo"], "--preset", args.preset, "--episodes", str(args.source_episodes),
+           "--steps", str(100 * args.source_episodes), "--out", str(folder), "--no-cache", "--quiet"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"source run {' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
+    return dict(scenario=arena, algo=TRANSFER["source_algo"], episodes=args.source_episodes,
+                process_s=round(time.perf_counter() - t0, 3), command=" ".join(cmd[1:]))
 
 
 def launch(spec: dict) -> dict:
@@ -334,6 +368,9 @@ def print_report(result: dict) -> None:
           "and evals included); train: chunk seconds only; min after: lowest eval success over "
           "the later evals (#ev) of the run; pooled: their mean; upd/s: updates (all vmapped seeds) per training second;"
           " cpu: CPU-seconds per wall second; load: 1-min load average at start-end")
+    for src in result.get("sources", []):
+        print(f"source: {src['algo']} on ({src['scenario']}), {src['episodes']} episodes, "
+              f"{src['process_s']:.0f} s (in no run's wall-clock)")
     if result.get("targets"):
         print()
         print("targets (issue 13; the worst seed's figure; full budgets only):")
@@ -362,6 +399,8 @@ def parse_args(argv=None):
     p.add_argument("--eval-trials", type=int, help=f"trials per evaluation, default {FULL['eval_trials']}")
     p.add_argument("--paper-chunk", type=int, help="chunk_iterations of the paper run (default the preset's 5000)")
     p.add_argument("--fast-chunk", type=int, help="chunk_iterations of fast runs (default the preset's 500)")
+    p.add_argument("--source-episodes", type=int, help=f"episodes of each transfer source run, "
+                                                       f"default {FULL['source_episodes']}")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"JSON path, default {DEFAULT_OUT}")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--worker-out", help=argparse.SUPPRESS)
@@ -376,8 +415,10 @@ def parse_args(argv=None):
     bad = sorted(set(args.runs) - set(RUN_GROUPS))
     if bad:
         p.error(f"--runs: unknown group(s) {bad}; allowed: {', '.join(RUN_GROUPS)}")
-    if args.seeds < 0 or args.vmap_seeds < 2 or args.cf_seeds < 2 or args.eval_trials < 1:
-        p.error("--seeds must be >= 0, --vmap-seeds and --cf-seeds >= 2, --eval-trials >= 1")
+    if args.seeds < 0 or args.vmap_seeds < 2 or args.cf_seeds < 2 or args.eval_trials < 1 \
+            or args.source_episodes < 1:
+        p.error("--seeds must be >= 0, --vmap-seeds and --cf-seeds >= 2, --eval-trials and "
+                "--source-episodes >= 1")
     from lt_sac.config import PRESETS  # lazy, as everywhere in this script: JAX after the flags
 
     if args.preset not in PRESETS:
@@ -404,12 +445,18 @@ def main(argv=None) -> int:
     runs = []
     result = dict(meta=meta, runs=runs)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    for spec in plan(args):
-        print(f"=== {spec['name']}: budget {spec['budget_s']:.0f}s, load {os.getloadavg()[0]:.1f}",
-              flush=True)
-        runs.append(launch(spec))
-        meta["wall_s"] = time.perf_counter() - t0
-        write_json(args.out, result)  # partial results survive a kill
+    with tempfile.TemporaryDirectory(prefix="lt_sac_sources_") as sources:
+        for spec in plan(args):
+            if spec.get("source"):
+                folder = Path(sources) / f"{TRANSFER['source_algo']}-{spec['source']}"
+                print(f"=== source of {spec['name']}: {folder.name}", flush=True)
+                result.setdefault("sources", []).append(train_source(spec["source"], args, folder))
+                spec["pretrained"] = str(folder)
+            print(f"=== {spec['name']}: budget {spec['budget_s']:.0f}s, load "
+                  f"{os.getloadavg()[0]:.1f}", flush=True)
+            runs.append(launch(spec))
+            meta["wall_s"] = time.perf_counter() - t0
+            write_json(args.out, result)  # partial results survive a kill
     meta["loadavg_end"] = list(os.getloadavg())
     meta["wall_s"] = time.perf_counter() - t0
     if not args.quick:

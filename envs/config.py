@@ -37,7 +37,8 @@ class EnvConfig:
     obs_beams: Optional[int] = None
     """[P] sparse beams the policy sees; None: 41 for raw (a 45-d state, Table 1), 60 for BIOM [O]."""
     reward: str = "plain"
-    """[P] 'plain' (Eq. 13-16), 'ibrm' (plus Eq. 17-18) or 'potential' [O]; see envs.reward."""
+    """[P] 'plain' (Eq. 13-16), 'ibrm' (plus Eq. 17-18), 'potential' or 'geodesic' [O] (the
+    potential of the shortest-path distance, envs.geodesic); see envs.reward."""
     stagnation: Optional[bool] = None
     """[P] apply the IBRM stagnation rule; None: only for reward='ibrm'."""
     goal_reward: float = 8.0  # [P] Table 1
@@ -99,6 +100,9 @@ class EnvConfig:
     lt_sac.curriculum) instead of uniformly."""
     episode_pairs: int = 1024  # [O] (start, goal) pairs per scene drawn at make time
     pair_seed: int = 0  # [O] NumPy seed of the pairs
+    goals_per_scene: Optional[int] = None
+    """[O] the pairs' goals are drawn from this many goal points per scene; None: each pair draws
+    its own, except with reward='geodesic' (one distance field per goal point: 32)."""
     slots: Optional[tuple] = None
     """[O] (circles, boxes, movers, segments) padding; None: the least the pool needs. Equal
     slots let differently made envs share one compiled step."""
@@ -144,6 +148,8 @@ class EnvConfig:
                              f"= {self.robot_radius}: starts inside obstacles")
         if self.accel_limits is not None and (len(self.accel_limits) != 2 or min(self.accel_limits) <= 0):
             raise ValueError(f"accel_limits = {self.accel_limits} must be two positive numbers or None")
+        if self.goals_per_scene is not None and self.goals_per_scene < 1:
+            raise ValueError(f"goals_per_scene = {self.goals_per_scene} must be >= 1 or None")
         if self.slots is not None and (len(self.slots) != 4 or min(self.slots) < 1):
             raise ValueError(f"slots = {self.slots} must be four positive integers or None")
         self.fidelity_spec()
@@ -169,6 +175,13 @@ class EnvConfig:
         return fidelity.spec_of(self)
 
     @property
+    def goal_points(self) -> int:
+        """Goal points per scene the pairs' goals come from (0: each pair draws its own)."""
+        if self.goals_per_scene is not None:
+            return self.goals_per_scene
+        return GEODESIC_GOALS if self.reward == "geodesic" else 0
+
+    @property
     def uses_stagnation(self) -> bool:
         return self.reward == "ibrm" if self.stagnation is None else self.stagnation
 
@@ -179,6 +192,11 @@ class EnvConfig:
             heading_offset=self.heading_offset, no_progress=self.no_progress_reward,
             eps_p=self.eps_p, eps_a=self.eps_a, eps_p_unit=self.eps_p_unit,
             stagnation_steps=self.stagnation_steps)
+
+
+GEODESIC_GOALS = 32
+"""[O] goal points per scene of the geodesic reward: (S, 32, 60, 60) float32 fields, 0.46 MB a
+scene."""
 
 
 def _choice(name: str, value: str, allowed: tuple) -> None:

@@ -1,4 +1,5 @@
-"""The robot's free space on a grid (NumPy, computed once per scene): clearance and connectivity.
+"""The robot's free space on a grid (NumPy, computed once per scene): clearance and connectivity
+(shortest paths on it: ``envs.geodesic``).
 
 A grid cell of side ``resolution`` (m) is free when the static clearance at its centre exceeds the
 robot's radius; movers are ignored (they move). Free space is *connected* when every cell that a
@@ -47,35 +48,3 @@ def is_connected(scene: Scene, robot_radius: float, clearance: float,
     seed = tuple(np.argwhere(valid)[0])
     reached = _flood(grid > robot_radius, seed)
     return bool(reached[valid].all())
-
-
-def _cell(centres: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    res = centres[1] - centres[0]
-    return np.clip(np.round((xy - centres[0]) / res).astype(int), 0, len(centres) - 1)
-
-
-def shortest_path_lengths(scene: Scene, starts: np.ndarray, goals: np.ndarray, robot_radius: float,
-                          resolution: float = 0.05) -> np.ndarray:
-    """Shortest collision-free path lengths (m) from ``starts`` (k, 2) to ``goals`` (k, 2) for a
-    disc of ``robot_radius``: 8-connected grid paths through free cells (a grid path is at most
-    ~8% longer than the true one, less on open ground), computed for all pairs at once by
-    relaxing a distance field from each goal; ``inf`` where unreachable."""
-    centres, grid = clearance_grid(scene, resolution)
-    free = grid > robot_radius
-    goals_ij, starts_ij = _cell(centres, np.asarray(goals)), _cell(centres, np.asarray(starts))
-    k, n = len(goals_ij), len(centres)
-    dist = np.full((k, n, n), np.inf)
-    dist[np.arange(k), goals_ij[:, 1], goals_ij[:, 0]] = 0.0
-    moves = [(dy, dx, resolution * np.hypot(dy, dx)) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
-             if dy or dx]
-    blocked = ~free[None]
-    while True:
-        best = dist
-        for dy, dx, cost in moves:
-            best = np.minimum(best, np.roll(dist, (dy, dx), axis=(1, 2)) + cost)
-        best[np.broadcast_to(blocked, best.shape)] = np.inf
-        best[np.arange(k), goals_ij[:, 1], goals_ij[:, 0]] = 0.0
-        if np.array_equal(best, dist):
-            break
-        dist = best
-    return dist[np.arange(k), starts_ij[:, 1], starts_ij[:, 0]]

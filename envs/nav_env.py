@@ -22,11 +22,11 @@ import jax.numpy as jnp
 import numpy as np
 from envs.brax_api import Env, State
 
-from envs import fidelity, lidar, observation, reward, robot
+from envs import fidelity, geodesic, lidar, observation, reward, robot
 from envs.config import EnvConfig
 from envs.scene import Movers, Scene, Slots, build_scene, mover_clearance, mover_positions, \
     slots_of, stack_scenes, static_clearance
-from envs.scenarios import episode_pairs, load_specs
+from envs.scenarios import episode_pairs, goal_points, load_specs
 from envs.worlds import random_specs
 
 PHASE_CANDIDATES = 8
@@ -83,11 +83,19 @@ class NavEnv(Env):
         self.specs = specs
         self.slots = Slots(*cfg.slots) if cfg.slots is not None else slots_of(specs)
         scenes = [build_scene(s, self.slots) for s in specs]
+        goals = [goal_points(sc, cfg.goal_points, cfg.start_clearance, cfg.pair_seed + i,
+                             cfg.fixed_goal) if cfg.goal_points else None
+                 for i, sc in enumerate(scenes)]
         self.pairs = jnp.asarray(np.stack([
             episode_pairs(sc, cfg.episode_pairs, cfg.start_clearance, cfg.min_goal_distance,
-                          cfg.fixed_start, cfg.pair_seed + i, cfg.fixed_goal) for i, sc in enumerate(scenes)]),
-            jnp.float32)
+                          cfg.fixed_start, cfg.pair_seed + i, cfg.fixed_goal, goals[i])
+            for i, sc in enumerate(scenes)]), jnp.float32)
         self.scenes = stack_scenes(scenes)
+        if cfg.reward == "geodesic":  # (S, G, 2) goal points and (S, G, n, n) their fields
+            self.goal_points = jnp.asarray(np.stack(goals), jnp.float32)
+            self.geodesic_fields = jnp.asarray(np.stack([
+                geodesic.distance_fields(sc, g, cfg.robot_radius) for sc, g in zip(scenes, goals)]))
+            self.geodesic_origin = geodesic.grid_origin(float(self.scenes.half[0]))
         # Mover centres at PHASE_TABLE evenly spaced arc offsets: reset-time phase candidates.
         arcs = jnp.arange(PHASE_TABLE) / PHASE_TABLE
         self.phase_table = jax.jit(jax.vmap(lambda mv: jax.vmap(
@@ -164,6 +172,11 @@ class NavEnv(Env):
         distance = jnp.linalg.norm(sim.goal - pose[:2])
         reached = distance < cfg.goal_radius
         heading = _wrap_angle(jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0]) - pose[2])
+        if cfg.reward == "geodesic":
+            d_prev = self._geodesic(sim, sim.pose)[0]
+            d_now, path_heading = self._geodesic(sim, pose)
+        else:
+            d_prev, d_now, path_heading = sim.distance, distance, heading
         if cfg.uses_stagnation:
             invalid = reward.invalid_step(jnp.sum(jnp.abs(pose[:2] - sim.pose[:2])), vel,
                                           self.reward_params, cfg.dt)
@@ -171,7 +184,7 @@ class NavEnv(Env):
         else:
             stuck_count = jnp.zeros((), jnp.int32)
         stuck = stuck_count >= self.reward_params.stagnation_steps
-        terms = reward.reward_terms(self.reward_params, sim.distance, distance, heading, reached,
+        terms = reward.reward_terms(self.reward_params, d_prev, d_now, path_heading, reached,
                                     collided, stuck)
         rew = sum(terms.values())
         terminated = collided | reached | stuck
@@ -228,6 +241,18 @@ class NavEnv(Env):
         curriculum rewrites it), else (0,), which draws uniformly without it."""
         n_scenes = self.pairs.shape[0] if self.config.weighted_scenes else 0
         return (jnp.arange(n_scenes) + 1.0) / max(n_scenes, 1)
+
+    def _geodesic(self, sim: SimState, pose: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """The shortest-path distance (m) from ``pose`` to ``sim``'s goal and the heading (rad)
+        of that path relative to ``pose``'s yaw (envs.geodesic); the goal's field is that of the
+        scene's goal point nearest to the goal (the goal is one of them)."""
+        points = self.goal_points[sim.scene_id]
+        gid = jnp.argmin(jnp.sum((points - sim.goal) ** 2, axis=-1))
+        field = self.geodesic_fields[sim.scene_id, gid]
+        d, grad = geodesic.read(field, pose[:2], self.geodesic_origin)
+        straight = jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0])
+        along = jnp.where(jnp.sum(grad ** 2) > 0.25, jnp.arctan2(-grad[1], -grad[0]), straight)
+        return d, _wrap_angle(along - pose[2])
 
     def _noisy(self, key, scan, fid: fidelity.Fidelity):
         """``scan`` with the episode's noise and dropouts (none for ``key`` None: a reset)."""

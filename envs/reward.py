@@ -19,6 +19,11 @@ eps_p as a speed (m/s), i.e. eps_p * dt metres per step.
 ``potential`` adds every term instead of choosing one: progress d_prev - d_now unclipped (the
 potential-based shaping of Phi = -distance, which cannot change the optimal policy), plus
 ``-w_a |heading|`` (never positive), plus r_goal / r_collision on arrival / collision.
+
+``geodesic`` is ``potential`` with Phi = -(shortest-path distance on the robot's free space,
+``envs.geodesic``) and the heading measured from the direction of that path instead of the
+straight line to the goal: a detour round a wall to its gap is then progress, not a loss. The
+distance is the env's to give (``reward_terms`` takes distances and a heading, whichever they are).
 """
 from __future__ import annotations
 
@@ -26,7 +31,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-MODES = ("plain", "ibrm", "potential")
+MODES = ("plain", "ibrm", "potential", "geodesic")
 TERMS = ("progress", "heading", "goal", "collision", "stagnation")
 
 
@@ -62,7 +67,7 @@ def reward_terms(params: RewardParams, d_prev, d_now, heading, reached, collided
                  stuck) -> dict[str, jnp.ndarray]:
     """Each term of this step's reward (their sum is the reward), keyed by ``TERMS``."""
     f32 = jnp.float32
-    if params.mode == "potential":
+    if params.mode in ("potential", "geodesic"):
         return {"progress": (d_prev - d_now).astype(f32),
                 "heading": (-params.heading_weight * jnp.abs(heading)).astype(f32),
                 "goal": jnp.where(reached, params.goal, 0.0).astype(f32),

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 from importlib import resources
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -72,16 +72,34 @@ def nearest_valid(scene: Scene, point: Sequence[float], clearance: float) -> np.
     return np.array([centres[ix[k]], centres[iy[k]]])
 
 
-def episode_pairs(scene: Scene, n_pairs: int, clearance: float, min_goal_distance: float,
-                  fixed_start: bool, seed: int, fixed_goal: bool = False) -> np.ndarray:
-    """(n_pairs, 5) start x, y, yaw and goal x, y drawn uniformly from the valid free space."""
-    rng = np.random.default_rng(seed)
+def _valid_points(scene: Scene, n: int, clearance: float, rng: np.random.Generator) -> np.ndarray:
+    """The points of ``n`` uniform draws over the arena with static clearance >= ``clearance``."""
     half = float(scene.half)
-    pts = rng.uniform(-half + clearance, half - clearance, (8 * n_pairs, 2))
-    ok = static_clearance_on_host(scene, pts[:, 0], pts[:, 1]) >= clearance
-    pts = pts[ok]
+    pts = rng.uniform(-half + clearance, half - clearance, (n, 2))
+    pts = pts[static_clearance_on_host(scene, pts[:, 0], pts[:, 1]) >= clearance]
     if len(pts) < 2:
         raise ValueError("scene has no free space for starts and goals")
+    return pts
+
+
+def goal_points(scene: Scene, n_goals: int, clearance: float, seed: int,
+                fixed_goal: bool = False) -> np.ndarray:
+    """(n_goals, 2) goal points drawn uniformly from the valid free space (the fixed goal alone
+    with ``fixed_goal``): the points the pairs' goals come from when the pool has goal points."""
+    if fixed_goal:
+        return nearest_valid(scene, FIXED_GOAL_NEAR, clearance)[None]
+    rng = np.random.default_rng((seed, 1))  # not the stream of the pairs of the same seed
+    pts = _valid_points(scene, 8 * n_goals, clearance, rng)
+    return pts[:n_goals] if len(pts) >= n_goals else pts[rng.integers(0, len(pts), n_goals)]
+
+
+def episode_pairs(scene: Scene, n_pairs: int, clearance: float, min_goal_distance: float,
+                  fixed_start: bool, seed: int, fixed_goal: bool = False,
+                  goal_set: Optional[np.ndarray] = None) -> np.ndarray:
+    """(n_pairs, 5) start x, y, yaw and goal x, y drawn uniformly from the valid free space; with
+    ``goal_set`` (G, 2) each pair's goal is one of them at least ``min_goal_distance`` from its start."""
+    rng = np.random.default_rng(seed)
+    pts = _valid_points(scene, 8 * n_pairs, clearance, rng)
     if fixed_start:
         start = nearest_valid(scene, FIXED_START_NEAR, clearance)
         starts = np.tile(start, (n_pairs, 1))
@@ -97,8 +115,9 @@ def episode_pairs(scene: Scene, n_pairs: int, clearance: float, min_goal_distanc
             raise ValueError(f"the fixed goal {goals[0].tolist()} is closer than "
                              f"{min_goal_distance} m to a start")
         return np.concatenate([starts, yaw[:, None], goals], axis=1)
+    candidates = pts if goal_set is None else np.asarray(goal_set)
     for i, s in enumerate(starts):
-        far = pts[np.linalg.norm(pts - s, axis=1) >= min_goal_distance]
+        far = candidates[np.linalg.norm(candidates - s, axis=1) >= min_goal_distance]
         if len(far) == 0:
             raise ValueError(f"no goal at least {min_goal_distance} m from start {s.tolist()}")
         goals[i] = far[rng.integers(len(far))]

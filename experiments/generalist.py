@@ -21,7 +21,12 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
 - ``walls only``: the family that fails in the mixed pool, alone (is it learnable at all?);
 - the last one with the budget of the issue's target, about 10 minutes of one training command:
   1 M env steps with the learning rate decayed to 10% (``LONG``), or 128 x 2 networks for
-  450 k steps (``LONG_WIDE``).
+  450 k steps (``LONG_WIDE``);
+- the geodesic potential (``reward='geodesic'``, ``envs.geodesic``: progress and heading measured
+  along the shortest path on the free space, so the detour to a wall's gap is progress): walls
+  only, mixed, and mixed with DR and the last action; it draws each layout's goals from 32 goal
+  points, so ``walls only, 32 goals per layout`` (the potential reward with those goals) is its
+  control.
 
 Inputs: the observation always carries the previous executed (v, w); a scan history was not part
 of this grid (a history of 3 cost 3-4x the wall-clock per cell in experiments/recipe.py).
@@ -78,6 +83,9 @@ def cells(quick: bool = False) -> list[Cell]:
     learn = (("curriculum", "learnability"),)
     mixed = (("worlds", MIXED),)
     actions = (("action_history", 1),)
+    geo = (("reward", "geodesic"),)
+    walls = (("worlds", "walls"),)
+    goals = (("goals_per_scene", 32),)  # the geodesic reward's goals, with the potential reward
     grid = [Cell("generalist-open", "random", "sac", env=(("worlds", "open"),), label="open"),
             Cell("generalist-mixed", "random", "sac", env=mixed, label="mixed"),
             Cell("generalist-mixed-curriculum", "random", "sac", env=mixed, config=learn,
@@ -87,12 +95,30 @@ def cells(quick: bool = False) -> list[Cell]:
                  label="mixed, DR, curriculum"),
             Cell("generalist-mixed-dr-actions", "random", "sac", env=mixed + dr + actions,
                  label="mixed, DR, last action"),
-            Cell("generalist-walls", "random", "sac", env=(("worlds", "walls"),),
-                 label="walls only"),
+            Cell("generalist-walls", "random", "sac", env=walls, label="walls only"),
             Cell("generalist-long", "random", "sac", env=mixed + dr + actions, config=LONG,
                  label="mixed, DR, last action, 1 M steps, lr decay"),
             Cell("generalist-long-wide", "random", "sac", env=mixed + dr + actions,
-                 config=LONG_WIDE, label="mixed, DR, last action, 128 x 2, 450 k steps, lr decay")]
+                 config=LONG_WIDE, label="mixed, DR, last action, 128 x 2, 450 k steps, lr decay"),
+            Cell("generalist-walls-goals", "random", "sac", env=walls + goals,
+                 label="walls only, 32 goals per layout"),
+            Cell("generalist-walls-geodesic", "random", "sac", env=walls + geo,
+                 label="walls only, geodesic"),
+            Cell("generalist-mixed-geodesic", "random", "sac", env=mixed + geo,
+                 label="mixed, geodesic"),
+            Cell("generalist-mixed-dr-actions-geodesic", "random", "sac",
+                 env=mixed + dr + actions + geo, label="mixed, DR, last action, geodesic"),
+            Cell("generalist-geodesic-beams90", "random", "sac",
+                 env=mixed + dr + actions + geo + (("obs_beams", 90),),
+                 label="mixed, DR, last action, geodesic, 90 beams"),
+            Cell("generalist-geodesic-actions8", "random", "sac",
+                 env=mixed + dr + geo + (("action_history", 8),),
+                 label="mixed, DR, last 8 actions, geodesic"),
+            Cell("generalist-geodesic-history3", "random", "sac",
+                 env=mixed + dr + actions + geo + (("history", 3),),
+                 label="mixed, DR, last action, geodesic, 3 scans"),
+            Cell("generalist-geodesic-long", "random", "sac", env=mixed + dr + actions + geo,
+                 config=LONG, label="mixed, DR, last action, geodesic, 1 M steps, lr decay")]
     return [grid[1], grid[5]] if quick else grid
 
 

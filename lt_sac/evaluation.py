@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from envs.config import OUTCOMES, SUCCESS
-from envs.freespace import shortest_path_lengths
+from envs.geodesic import shortest_path_lengths
 from lt_sac.checkpoint import load_checkpoint, read_meta
 from lt_sac.runfolder import CHECKPOINT, read_config, read_metrics, training_curve
 from lt_sac.scoring import convergence_episode, spl, uem, wilson_interval

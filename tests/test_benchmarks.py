@@ -1,5 +1,6 @@
-"""The benchmarks' shared harness (``benchmarks/harness.py``) and how ``env_throughput`` groups
-and compares its cells: ratios only under the same load, interleaved timing, the results file.
+"""The benchmarks' shared harness (``benchmarks/harness.py``), how ``env_throughput`` groups
+and compares its cells (ratios only under the same load, interleaved timing, the results file),
+and how ``learning`` plans its transfer runs and reads their targets.
 No timing is asserted (speed lives in the benchmarks themselves)."""
 import argparse
 import json
@@ -15,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # r
 
 import env_throughput  # noqa: E402
 import harness  # noqa: E402
+import learning  # noqa: E402
 
 
 def row(rate, loadavg=(1.0, 1.0), other=0.0):
@@ -170,3 +172,39 @@ def test_env_throughput_cli_names_a_bad_mode(capsys):
         env_throughput.parse_args(["--observations", "raw,lidar"])
     assert exc.value.code == 2
     assert "lidar" in capsys.readouterr().err
+
+
+def _seed_reading(wall_s_to_high, pooled_last_minute):
+    return dict(wall_s_to_high=wall_s_to_high, pooled_last_minute=pooled_last_minute)
+
+
+def test_learning_plans_a_transfer_run_per_target_with_its_source():
+    args = learning.parse_args(["--runs", "transfer", "--cf-seeds", "3"])
+    specs = learning.plan(args)
+    assert [(s["scenario"], s["source"], s["algo"], s["vmap_seeds"]) for s in specs] == \
+        [("c", "a", "ft-sac", 3), ("f", "d", "ft-sac", 3)]
+    assert all(s["budget_s"] == args.budget_cf for s in specs)
+
+
+def test_learning_targets_read_transfer_runs_apart_from_the_scratch_runs():
+    def run(group, scenario, seeds):
+        return dict(spec=dict(group=group, scenario=scenario, name=f"{scenario}-{group}"),
+                    summary=dict(per_seed=[_seed_reading(*s) for s in seeds]))
+    result = dict(runs=[run("cf", "c", [(50.0, 0.98), (70.0, 0.99)]),
+                        run("transfer", "c", [(20.0, 0.97), (30.0, 0.975)]),
+                        run("transfer", "f", [(None, 0.90), (40.0, 0.99)])])
+    by_name = {t["target"]: t for t in learning.targets(result)}
+    scratch = by_name["(c) s to 0.95, compile included"]
+    assert (scratch["worst_seed"], scratch["met"]) == (70.0, False)
+    transfer = by_name["(c) s to 0.95, compile included, ft-sac from its source"]
+    assert (transfer["worst_seed"], transfer["met"]) == (30.0, True)
+    assert by_name["(c) pooled, last minute, ft-sac from its source"]["worst_seed"] == 0.97
+    never = by_name["(f) s to 0.95, compile included, ft-sac from its source"]
+    assert (never["worst_seed"], never["met"]) == (None, False)
+    assert "(f) s to 0.95, compile included" not in by_name  # no scratch run on (f)
+
+
+def test_learning_refuses_bad_source_episodes(capsys):
+    with pytest.raises(SystemExit) as exc:
+        learning.parse_args(["--source-episodes", "0"])
+    assert exc.value.code == 2 and "--source-episodes" in capsys.readouterr().err

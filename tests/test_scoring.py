@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs.freespace import shortest_path_lengths
+from envs.geodesic import shortest_path_lengths
 from lt_sac.config import make_config
 from lt_sac.evaluation import evaluate_run, path_length, summarize_trials, table_rows
 from lt_sac.recording import read
