@@ -26,10 +26,12 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   along the shortest path on the free space, so the detour to a wall's gap is progress): walls
   only, mixed, and mixed with DR and the last action; it draws each layout's goals from 32 goal
   points, so ``walls only, 32 goals per layout`` (the potential reward with those goals) is its
-  control.
+  control; its tests draw their goals as every other cell's do (``UNSHAPED``);
+- on top of the best of those (mixed, DR, last action, geodesic), the inputs: 90 beams instead of
+  41, the last 8 commanded actions, 3 stacked scans; and 200 training layouts instead of 40 (16
+  goal points each, for the fields' memory), with the potential reward as its control.
 
-Inputs: the observation always carries the previous executed (v, w); a scan history was not part
-of this grid (a history of 3 cost 3-4x the wall-clock per cell in experiments/recipe.py).
+Inputs: the observation always carries the previous executed (v, w).
 
     python -m experiments.generalist [--quick]
 """
@@ -85,6 +87,7 @@ def cells(quick: bool = False) -> list[Cell]:
     actions = (("action_history", 1),)
     geo = (("reward", "geodesic"),)
     walls = (("worlds", "walls"),)
+    many = (("random_layouts", 200),)
     goals = (("goals_per_scene", 32),)  # the geodesic reward's goals, with the potential reward
     grid = [Cell("generalist-open", "random", "sac", env=(("worlds", "open"),), label="open"),
             Cell("generalist-mixed", "random", "sac", env=mixed, label="mixed"),
@@ -117,13 +120,23 @@ def cells(quick: bool = False) -> list[Cell]:
             Cell("generalist-geodesic-history3", "random", "sac",
                  env=mixed + dr + actions + geo + (("history", 3),),
                  label="mixed, DR, last action, geodesic, 3 scans"),
-            Cell("generalist-geodesic-long", "random", "sac", env=mixed + dr + actions + geo,
-                 config=LONG, label="mixed, DR, last action, geodesic, 1 M steps, lr decay")]
+            Cell("generalist-mixed-dr-actions-200", "random", "sac",
+                 env=mixed + dr + actions + many, label="mixed, DR, last action, 200 layouts"),
+            Cell("generalist-geodesic-200", "random", "sac", env=mixed + dr + actions + geo + many
+                 + (("goals_per_scene", 16),),
+                 label="mixed, DR, last action, geodesic, 200 layouts (16 goals each)")]
     return [grid[1], grid[5]] if quick else grid
 
 
-def tests(budget: Budget, quick: bool) -> list[tuple[str, str, tuple, int]]:
-    """(name, scenario, env options, trials per layout) of every test of every cell."""
+UNSHAPED = (("reward", "potential"), ("goals_per_scene", None))
+"""Test options of a cell trained with the geodesic reward: the tests draw their goals as every
+other cell's do (the geodesic reward draws them from 32 goal points per layout; the reward itself
+changes no success)."""
+
+
+def tests(budget: Budget, quick: bool, geodesic: bool = False) -> list[tuple[str, str, tuple, int]]:
+    """(name, scenario, env options, trials per layout) of every test of a cell (``geodesic``: one
+    trained with the geodesic reward)."""
     layouts = dict(budget.env).get("random_layouts", LAYOUTS)
     held = (("worlds", MIXED), ("layout_seed", HELD_OUT_SEED), ("random_layouts", layouts))
     per_arena = 4 if quick else 100
@@ -136,7 +149,7 @@ def tests(budget: Budget, quick: bool) -> list[tuple[str, str, tuple, int]]:
     for arena in [a for a in ("c", "f") if a in budget.scenarios] or list(budget.scenarios[-1:]):
         out += [(f"{arena}-{name}", arena, (("randomize", ranges),), per_arena)
                 for name, ranges in (ALONE[1:3] if quick else ALONE)]
-    return out
+    return [(name, sc, UNSHAPED + env, k) for name, sc, env, k in out] if geodesic else out
 
 
 def pool_reports(c: Cell, budget: Budget, runs: Path, quick: bool) -> dict[str, dict[str, Any]]:
@@ -144,7 +157,7 @@ def pool_reports(c: Cell, budget: Budget, runs: Path, quick: bool) -> dict[str, 
     ``pools.json`` (reused while newer than the run's summary and made by the same tests)."""
     run_dir = runs / c.name
     cache = run_dir / "pools.json"
-    todo = tests(budget, quick)
+    todo = tests(budget, quick, dict(c.env).get("reward") == "geodesic")
     made_by = json.loads(json.dumps(todo))  # as JSON reads it back: lists
     if cache.is_file() and cache.stat().st_mtime >= (run_dir / SUMMARY).stat().st_mtime:
         cached = json.loads(cache.read_text())

@@ -14,6 +14,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
+from envs.config import EnvConfig
+from experiments import generalist
 from experiments.common import QUICK, cell, config_of, parser, setup, train_command, write_timing
 from lt_sac import train as train_cli
 
@@ -167,3 +169,18 @@ def test_listed_commands_make_the_cells_config(tmp_path):
         assert argv[1:3] == ["-m", "lt_sac.train"]
         parsed, sweep = train_cli.config_from_args(train_cli.build_parser().parse_args(argv[3:]))
         assert parsed == config_of(c, budget, runs) and sweep == {}
+
+
+def test_geodesic_cells_are_tested_on_the_goals_of_every_other_cell():
+    budget = generalist.FULL
+    geodesic = [c for c in generalist.cells() if dict(c.env).get("reward") == "geodesic"]
+    assert geodesic
+    for c in geodesic:
+        plain = generalist.tests(budget, False)
+        shaped = generalist.tests(budget, False, geodesic=True)
+        assert [t[0] for t in shaped] == [t[0] for t in plain]
+        for (_, scenario, env, _) in shaped:
+            trained = EnvConfig(scenario=scenario, **dict(c.env))
+            tested = EnvConfig(scenario=scenario, **dict(tuple(c.env) + tuple(env)))
+            assert trained.goal_points > 0 and tested.goal_points == 0
+            assert tested.reward == "potential"
