@@ -251,6 +251,7 @@ class NavEnv(Env):
         field = self.geodesic_fields[sim.scene_id, gid]
         d, grad = geodesic.read(field, pose[:2], self.geodesic_origin)
         straight = jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0])
+        # |grad| is ~1 along a distance field; below 0.5 only in the goal's cell: the straight line
         along = jnp.where(jnp.sum(grad ** 2) > 0.25, jnp.arctan2(-grad[1], -grad[0]), straight)
         return d, _wrap_angle(along - pose[2])
 
