@@ -13,8 +13,9 @@ after every chunk:
   progress, collision -10);
 - ``best``: the combination that won (``RECIPE`` below, also the ``recipe`` preset of
   ``lt_sac.config``), and on top of it, one at a time: layer normalisation, ``experiments.best``'s
-  schedule (gamma 0.995, learning rate decayed to 5%), observation normalisation, and a scan
-  history of 3 (the movers of (f) have a velocity that one scan cannot show).
+  schedule (gamma 0.995, learning rate decayed to 5%), observation normalisation, a scan
+  history of 3 (the movers of (f) have a velocity that one scan cannot show), and the geodesic
+  potential (``GEODESIC``; it helped the generalist, experiments/generalist.py).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -27,7 +28,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 39 cells, ~1.7 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 42 cells, ~1.8 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
@@ -59,6 +60,9 @@ REWARD = (("reward", "potential"), ("collision_reward", -10.0))
 MANY_ENVS = (("num_envs", 64), ("buffer_size", 102_400), ("learning_starts", 2_048))
 SCHEDULE = (("gamma", 0.995), ("lr_end", 0.05))
 """``experiments.best``'s longer horizon and decayed learning rate."""
+GEODESIC = (("reward", "geodesic"), ("goals_per_scene", 1024))
+"""The shortest-path potential (``envs.geodesic``) with a goal point per pair, so that its goals,
+and its evaluations' goals, are drawn as the other cells' are (1024 per arena)."""
 RECIPE = (("n_step", 3),)
 """The winning combination's learner options (with ``REWARD``'s env options): the ``recipe``
 preset of ``lt_sac.config``."""
@@ -79,6 +83,7 @@ VARIANTS = {
     "best-schedule": ("best + gamma 0.995, lr to 5%", RECIPE + SCHEDULE, REWARD),
     "best-obsnorm": ("best + observation normalisation", RECIPE + (("obs_norm", True),), REWARD),
     "best-history": ("best + the last 3 scans", RECIPE, REWARD + (("history", 3),)),
+    "best-geodesic": ("best + geodesic potential", RECIPE, REWARD + GEODESIC),
 }
 QUICK_VARIANTS = ("fast", "delay2", "best")
 """The quick budget (CI) checks that the table is produced, on (a) with three variants."""
