@@ -173,8 +173,9 @@ class NavEnv(Env):
         reached = distance < cfg.goal_radius
         heading = _wrap_angle(jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0]) - pose[2])
         if cfg.reward == "geodesic":
-            d_prev = self._geodesic(sim, sim.pose)[0]
-            d_now, path_heading = self._geodesic(sim, pose)
+            field = self._goal_field(sim)  # one search among the goal points per step
+            d_prev = self._geodesic(field, sim, sim.pose)[0]
+            d_now, path_heading = self._geodesic(field, sim, pose)
         else:
             d_prev, d_now, path_heading = sim.distance, distance, heading
         if cfg.uses_stagnation:
@@ -242,13 +243,18 @@ class NavEnv(Env):
         n_scenes = self.pairs.shape[0] if self.config.weighted_scenes else 0
         return (jnp.arange(n_scenes) + 1.0) / max(n_scenes, 1)
 
-    def _geodesic(self, sim: SimState, pose: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """The shortest-path distance (m) from ``pose`` to ``sim``'s goal and the heading (rad)
-        of that path relative to ``pose``'s yaw (envs.geodesic); the goal's field is that of the
-        scene's goal point nearest to the goal (the goal is one of them)."""
+    def _goal_field(self, sim: SimState) -> jnp.ndarray:
+        """The distance field (n, n) of ``sim``'s goal: that of the scene's goal point nearest to
+        the goal (the goal is one of them). The search is O(goal points) per env and step: about
+        3 ms per 512 envs at 1024 points on 2 cores, against 0.09 ms for the reads."""
         points = self.goal_points[sim.scene_id]
         gid = jnp.argmin(jnp.sum((points - sim.goal) ** 2, axis=-1))
-        field = self.geodesic_fields[sim.scene_id, gid]
+        return self.geodesic_fields[sim.scene_id, gid]
+
+    def _geodesic(self, field: jnp.ndarray, sim: SimState,
+                  pose: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """The shortest-path distance (m) from ``pose`` to ``sim``'s goal on its ``field``
+        (``_goal_field``) and the heading (rad) of that path relative to ``pose``'s yaw."""
         d, grad = geodesic.read(field, pose[:2], self.geodesic_origin)
         straight = jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0])
         # |grad| is ~1 along a distance field; below 0.5 only in the goal's cell: the straight line

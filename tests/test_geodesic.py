@@ -141,16 +141,19 @@ def test_goals_per_scene_restricts_the_goals_of_any_reward():
 def test_progress_telescopes_and_heading_follows_the_path(env_walls):
     step = jax.jit(lambda s, a: env_walls.step(s, a, auto_reset=False))
     state = jax.jit(env_walls.reset)(jax.random.PRNGKey(3))
-    start = env_walls._geodesic(state.pipeline_state, state.pipeline_state.pose)[0]
+    start = env_walls._geodesic(env_walls._goal_field(state.pipeline_state), state.pipeline_state,
+                                state.pipeline_state.pose)[0]
     rng = np.random.default_rng(0)
     total = 0.0
     for _ in range(60):
         before = state.pipeline_state
         state = step(state, jnp.asarray(rng.uniform(-1, 1, 2), jnp.float32))
         total += float(state.metrics["reward_progress"])
-        d_now, heading = env_walls._geodesic(before, state.pipeline_state.pose)
+        d_now, heading = env_walls._geodesic(env_walls._goal_field(before), before,
+                                             state.pipeline_state.pose)
         assert float(state.metrics["reward_heading"]) == pytest.approx(-0.1 * abs(float(heading)), abs=1e-5)
         if float(state.done):
             break
-    end = env_walls._geodesic(state.pipeline_state, state.pipeline_state.pose)[0]
+    end = env_walls._geodesic(env_walls._goal_field(state.pipeline_state), state.pipeline_state,
+                              state.pipeline_state.pose)[0]
     assert total == pytest.approx(float(start - end), abs=1e-4)
