@@ -245,8 +245,8 @@ class NavEnv(Env):
 
     def _goal_field(self, sim: SimState) -> jnp.ndarray:
         """The distance field (n, n) of ``sim``'s goal: that of the scene's goal point nearest to
-        the goal (the goal is one of them). The search is O(goal points) per env and step: about
-        3 ms per 512 envs at 1024 points on 2 cores, against 0.09 ms for the reads."""
+        the goal (the goal is one of them). The search is O(goal points) per env and step: at 1024
+        points it costs several times the rest of a step."""
         points = self.goal_points[sim.scene_id]
         gid = jnp.argmin(jnp.sum((points - sim.goal) ** 2, axis=-1))
         return self.geodesic_fields[sim.scene_id, gid]
