@@ -10,7 +10,7 @@ import dataclasses
 import math
 from typing import Optional
 
-from envs import fidelity, observation, reward, scenarios, worlds
+from envs import fidelity, observation, privileged, reward, scenarios, worlds
 
 OUTCOMES = ("running", "success", "collision_static", "collision_moving", "timeout", "stagnation")
 """Episode outcome codes, ``info["outcome"]`` indexes this tuple (0 while the episode runs)."""
@@ -103,6 +103,9 @@ class EnvConfig:
     goals_per_scene: Optional[int] = None
     """[O] the pairs' goals are drawn from this many goal points per scene; None: each pair draws
     its own, except with reward='geodesic' (one distance field per goal point: 32)."""
+    privileged: tuple = ()
+    """[O] features of the state that only the critics see, in ``info["privileged"]``: names of
+    envs.privileged (geodesic, fidelity; geodesic needs reward='geodesic'); () for none."""
     slots: Optional[tuple] = None
     """[O] (circles, boxes, movers, segments) padding; None: the least the pool needs. Equal
     slots let differently made envs share one compiled step."""
@@ -150,6 +153,16 @@ class EnvConfig:
             raise ValueError(f"accel_limits = {self.accel_limits} must be two positive numbers or None")
         if self.goals_per_scene is not None and self.goals_per_scene < 1:
             raise ValueError(f"goals_per_scene = {self.goals_per_scene} must be >= 1 or None")
+        if isinstance(self.privileged, str):
+            raise ValueError(f"privileged = {self.privileged!r} must be a list of names, e.g. "
+                             f'["geodesic", "fidelity"]')
+        for name in self.privileged:
+            _choice("privileged", name, privileged.NAMES)
+        if len(set(self.privileged)) != len(self.privileged):
+            raise ValueError(f"privileged = {self.privileged} names a feature twice")
+        if "geodesic" in self.privileged and self.reward != "geodesic":
+            raise ValueError(f"privileged 'geodesic' reads the fields of reward='geodesic', not "
+                             f"reward={self.reward!r}")
         if self.slots is not None and (len(self.slots) != 4 or min(self.slots) < 1):
             raise ValueError(f"slots = {self.slots} must be four positive integers or None")
         self.fidelity_spec()

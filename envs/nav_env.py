@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from envs.brax_api import Env, State
 
-from envs import fidelity, geodesic, lidar, observation, reward, robot
+from envs import fidelity, geodesic, lidar, observation, privileged, reward, robot
 from envs.config import EnvConfig
 from envs.scene import Movers, Scene, Slots, build_scene, mover_clearance, mover_positions, \
     slots_of, stack_scenes, static_clearance
@@ -46,6 +46,8 @@ class SimState(NamedTuple):
     pending: jnp.ndarray  # (K, 2) the last K actions, newest first (latency, action_history; K >= 1)
     fidelity: fidelity.Fidelity  # this episode's sensor and actuator imperfections
     scene_id: jnp.ndarray  # () int32, index of this episode's scene in ``NavEnv.scenes``
+    goal_id: jnp.ndarray  # () int32, index of the goal among the scene's goal points (the
+    # geodesic reward reads that point's field), else 0
     scene_cdf: jnp.ndarray  # (S,) cumulative probabilities resets draw scenes from (weighted_scenes;
     # a curriculum writes them, lt_sac.curriculum), else (0,): uniform
     mover_offset: jnp.ndarray  # (M,) m, this episode's arc offsets
@@ -96,6 +98,9 @@ class NavEnv(Env):
             self.geodesic_fields = jnp.asarray(np.stack([
                 geodesic.distance_fields(sc, g, cfg.robot_radius) for sc, g in zip(scenes, goals)]))
             self.geodesic_origin = geodesic.grid_origin(float(self.scenes.half[0]))
+            # (S, P) each pair's goal point: found once here, carried per episode (SimState.goal_id)
+            nearest = np.sum((np.asarray(self.pairs)[:, :, None, 3:] - np.stack(goals)[:, None]) ** 2, -1)
+            self.pair_goal_ids = jnp.asarray(np.argmin(nearest, axis=-1), jnp.int32)
         # Mover centres at PHASE_TABLE evenly spaced arc offsets: reset-time phase candidates.
         arcs = jnp.arange(PHASE_TABLE) / PHASE_TABLE
         self.phase_table = jax.jit(jax.vmap(lambda mv: jax.vmap(
@@ -124,6 +129,11 @@ class NavEnv(Env):
         return 2
 
     @property
+    def privileged_size(self) -> int:
+        """Features of ``info["privileged"]`` (0: none)."""
+        return privileged.size(self.config.privileged)
+
+    @property
     def backend(self) -> str:
         return "jax"
 
@@ -140,7 +150,8 @@ class NavEnv(Env):
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=sim, obs=obs, reward=zero, done=zero,
                      metrics={k: zero for k in METRIC_KEYS},
-                     info=self._info(zero, zero, 0, zero, 0, sim.scene_id))
+                     info={**self._info(zero, zero, 0, zero, 0, sim.scene_id),
+                           **self._privileged(sim)})
 
     def step(self, state: State, action: jax.Array, auto_reset: bool = True) -> State:
         """One control period. ``auto_reset=False`` (a Python bool, static) keeps a finished
@@ -173,9 +184,8 @@ class NavEnv(Env):
         reached = distance < cfg.goal_radius
         heading = _wrap_angle(jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0]) - pose[2])
         if cfg.reward == "geodesic":
-            field = self._goal_field(sim)  # one search among the goal points per step
-            d_prev = self._geodesic(field, sim, sim.pose)[0]
-            d_now, path_heading = self._geodesic(field, sim, pose)
+            d_prev = self._geodesic(sim, sim.pose)[0]
+            d_now, path_heading = self._geodesic(sim, pose)
         else:
             d_prev, d_now, path_heading = sim.distance, distance, heading
         if cfg.uses_stagnation:
@@ -212,6 +222,7 @@ class NavEnv(Env):
                        angular_velocity=vel[1].astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
                           stepped.episode_return.astype(f32), step, sim.scene_id)
+        info.update(self._privileged(next_sim))
         # Keep keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) store in info/metrics.
         return State(pipeline_state=next_sim, obs=obs, reward=rew.astype(f32),
                      done=done.astype(f32), metrics={**state.metrics, **metrics},
@@ -243,23 +254,26 @@ class NavEnv(Env):
         n_scenes = self.pairs.shape[0] if self.config.weighted_scenes else 0
         return (jnp.arange(n_scenes) + 1.0) / max(n_scenes, 1)
 
-    def _goal_field(self, sim: SimState) -> jnp.ndarray:
-        """The distance field (n, n) of ``sim``'s goal: that of the scene's goal point nearest to
-        the goal (the goal is one of them). The search is O(goal points) per env and step: at 1024
-        points it costs several times the rest of a step."""
-        points = self.goal_points[sim.scene_id]
-        gid = jnp.argmin(jnp.sum((points - sim.goal) ** 2, axis=-1))
-        return self.geodesic_fields[sim.scene_id, gid]
-
-    def _geodesic(self, field: jnp.ndarray, sim: SimState,
-                  pose: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """The shortest-path distance (m) from ``pose`` to ``sim``'s goal on its ``field``
-        (``_goal_field``) and the heading (rad) of that path relative to ``pose``'s yaw."""
+    def _geodesic(self, sim: SimState, pose: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """The shortest-path distance (m) from ``pose`` to ``sim``'s goal (its goal point's field)
+        and the heading (rad) of that path relative to ``pose``'s yaw."""
+        field = self.geodesic_fields[sim.scene_id, sim.goal_id]
         d, grad = geodesic.read(field, pose[:2], self.geodesic_origin)
         straight = jnp.arctan2(sim.goal[1] - pose[1], sim.goal[0] - pose[0])
         # |grad| is ~1 along a distance field; below 0.5 only in the goal's cell: the straight line
         along = jnp.where(jnp.sum(grad ** 2) > 0.25, jnp.arctan2(-grad[1], -grad[0]), straight)
         return d, _wrap_angle(along - pose[2])
+
+    def _privileged(self, sim: SimState) -> dict:
+        """``{"privileged": (P,)}``, the critics' extra features of ``sim`` (``envs.privileged``),
+        or {} without ``EnvConfig.privileged``."""
+        names = self.config.privileged
+        if not names:
+            return {}
+        parts = {"fidelity": lambda: privileged.fidelity_features(sim.fidelity, self.fidelity_spec),
+                 "geodesic": lambda: privileged.geodesic_features(*self._geodesic(sim, sim.pose),
+                                                                 self.diagonal)}
+        return {"privileged": jnp.concatenate([parts[n]() for n in names])}
 
     def _noisy(self, key, scan, fid: fidelity.Fidelity):
         """``scan`` with the episode's noise and dropouts (none for ``key`` None: a reset)."""
@@ -292,13 +306,14 @@ class NavEnv(Env):
             offset = jnp.zeros_like(movers.s0)
             centres = mover_positions(movers, offset, jnp.zeros(()))
         start, goal = pair[:3], pair[3:]
+        goal_id = self.pair_goal_ids[sid, pid] if cfg.reward == "geodesic" else jnp.zeros((), jnp.int32)
         k_hist = self.observer.history
         stop = jnp.array([-1.0, 0.0])  # the action of v = 0, w = 0
         sim = SimState(
             pose=start, goal=goal, vel=jnp.zeros(2),
             pending=jnp.tile(stop, (max(self.fidelity_spec.max_latency, cfg.action_history, 1), 1)),
             fidelity=fidelity.draw(jax.random.fold_in(key, 3), self.fidelity_spec),
-            scene_id=sid, scene_cdf=scene_cdf, mover_offset=offset, step=jnp.zeros((), jnp.int32),
+            scene_id=sid, goal_id=goal_id, scene_cdf=scene_cdf, mover_offset=offset, step=jnp.zeros((), jnp.int32),
             distance=jnp.linalg.norm(goal - start[:2]), stuck=jnp.zeros((), jnp.int32),
             episode_return=jnp.zeros(()), history=jnp.zeros((k_hist, self.observer.scan_size)),
             episode=jnp.asarray(episode, jnp.int32), key=sim_key)

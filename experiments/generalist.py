@@ -124,7 +124,16 @@ def cells(quick: bool = False) -> list[Cell]:
                  env=mixed + dr + actions + many, label="mixed, DR, last action, 200 layouts"),
             Cell("generalist-geodesic-200", "random", "sac", env=mixed + dr + actions + geo + many
                  + (("goals_per_scene", 16),),
-                 label="mixed, DR, last action, geodesic, 200 layouts (16 goals each)")]
+                 label="mixed, DR, last action, geodesic, 200 layouts (16 goals each)"),
+            Cell("generalist-critic-path-fidelity", "random", "sac",
+                 env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),),
+                 label="mixed, DR, last action, geodesic, critics see path + fidelity"),
+            Cell("generalist-critic-fidelity", "random", "sac",
+                 env=mixed + dr + actions + geo + (("privileged", ("fidelity",)),),
+                 label="mixed, DR, last action, geodesic, critics see fidelity"),
+            Cell("generalist-walls-critic-path", "random", "sac",
+                 env=walls + geo + (("privileged", ("geodesic",)),),
+                 label="walls only, geodesic, critics see path")]
     return [grid[1], grid[5]] if quick else grid
 
 
@@ -134,9 +143,20 @@ other cell's do (the geodesic reward draws them from 32 goal points per layout; 
 changes no success)."""
 
 
-def tests(budget: Budget, quick: bool, geodesic: bool = False) -> list[tuple[str, str, tuple, int]]:
-    """(name, scenario, env options, trials per layout) of every test of a cell (``geodesic``: one
-    trained with the geodesic reward)."""
+def unshaped(c: Cell) -> tuple:
+    """The options ``c``'s tests put over its own: ``UNSHAPED`` for a geodesic cell, and without
+    the critics' path features, which read the geodesic fields (the policy never sees them)."""
+    env = dict(c.env)
+    if env.get("reward") != "geodesic":
+        return ()
+    if "privileged" not in env:
+        return UNSHAPED
+    return UNSHAPED + (("privileged", tuple(n for n in env["privileged"] if n != "geodesic")),)
+
+
+def tests(budget: Budget, quick: bool, undo: tuple = ()) -> list[tuple[str, str, tuple, int]]:
+    """(name, scenario, env options, trials per layout) of every test of a cell, each with
+    ``undo`` (``unshaped``) first."""
     layouts = dict(budget.env).get("random_layouts", LAYOUTS)
     held = (("worlds", MIXED), ("layout_seed", HELD_OUT_SEED), ("random_layouts", layouts))
     per_arena = 4 if quick else 100
@@ -149,7 +169,7 @@ def tests(budget: Budget, quick: bool, geodesic: bool = False) -> list[tuple[str
     for arena in [a for a in ("c", "f") if a in budget.scenarios] or list(budget.scenarios[-1:]):
         out += [(f"{arena}-{name}", arena, (("randomize", ranges),), per_arena)
                 for name, ranges in (ALONE[1:3] if quick else ALONE)]
-    return [(name, sc, UNSHAPED + env, k) for name, sc, env, k in out] if geodesic else out
+    return [(name, sc, undo + env, k) for name, sc, env, k in out]
 
 
 def pool_reports(c: Cell, budget: Budget, runs: Path, quick: bool) -> dict[str, dict[str, Any]]:
@@ -157,7 +177,7 @@ def pool_reports(c: Cell, budget: Budget, runs: Path, quick: bool) -> dict[str, 
     ``pools.json`` (reused while newer than the run's summary and made by the same tests)."""
     run_dir = runs / c.name
     cache = run_dir / "pools.json"
-    todo = tests(budget, quick, dict(c.env).get("reward") == "geodesic")
+    todo = tests(budget, quick, unshaped(c))
     made_by = json.loads(json.dumps(todo))  # as JSON reads it back: lists
     if cache.is_file() and cache.stat().st_mtime >= (run_dir / SUMMARY).stat().st_mtime:
         cached = json.loads(cache.read_text())

@@ -14,8 +14,10 @@ after every chunk:
 - ``best``: the combination that won (``RECIPE`` below, also the ``recipe`` preset of
   ``lt_sac.config``), and on top of it, one at a time: layer normalisation, ``experiments.best``'s
   schedule (gamma 0.995, learning rate decayed to 5%), observation normalisation, a scan
-  history of 3 (the movers of (f) have a velocity that one scan cannot show), and the geodesic
-  potential (``GEODESIC``; it helped the generalist, experiments/generalist.py).
+  history of 3 (the movers of (f) have a velocity that one scan cannot show), the geodesic
+  potential (``GEODESIC``; it helped the generalist, experiments/generalist.py), and the same with
+  the path's length and direction given to the critics alone (``envs.privileged``: the reward is
+  then a function of what the critics see).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -28,7 +30,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 42 cells, ~1.8 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 45 cells, ~2 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
@@ -84,6 +86,8 @@ VARIANTS = {
     "best-obsnorm": ("best + observation normalisation", RECIPE + (("obs_norm", True),), REWARD),
     "best-history": ("best + the last 3 scans", RECIPE, REWARD + (("history", 3),)),
     "best-geodesic": ("best + geodesic potential", RECIPE, REWARD + GEODESIC),
+    "best-geodesic-critic": ("best + geodesic potential, critics see the path", RECIPE,
+                             REWARD + GEODESIC + (("privileged", ("geodesic",)),)),
 }
 QUICK_VARIANTS = ("fast", "delay2", "best")
 """The quick budget (CI) checks that the table is produced, on (a) with three variants."""

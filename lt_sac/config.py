@@ -196,6 +196,9 @@ class TrainConfig:
         if self.crossq and self.algo in ("ft-sac", "f-sac"):
             raise ValueError(f"crossq builds its own critics; algo {self.algo!r} starts from the "
                              f"source's")
+        if self.algo in ("ft-sac", "f-sac") and dict(self.env).get("privileged"):
+            raise ValueError(f"env option privileged = {list(dict(self.env)['privileged'])} needs "
+                             f"critics of their own; algo {self.algo!r} starts from the source's")
         if self.algo in TRANSFER_ALGOS:
             if self.obs_norm:
                 raise ValueError(f"obs_norm applies to sac and l-sac; algo {self.algo!r} acts "

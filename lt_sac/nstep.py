@@ -20,7 +20,8 @@ counts when ``use_k = alive_k (1 - u_k)``:
 The batch is ``obs``, ``action`` of step 0, ``reward = sum_{k<L} gamma^k r_k``, ``next_obs`` of
 step ``L - 1``, ``terminated``, ``truncated`` and ``steps = L``, the power of the bootstrap's
 discount (``lt_sac.sac.sac_update``: ``y = reward + gamma^steps (1 - terminated) V(next_obs)``).
-The soft value of the intermediate states is not added (as in FastTD3 and n-step SAC variants):
+Privileged features (``state``, ``next_state``), when the buffer has them, go with the window's
+``obs`` and ``next_obs``. The soft value of the intermediate states is not added (as in FastTD3 and n-step SAC variants):
 the return is that of the behaviour policy for ``L`` steps.
 """
 from __future__ import annotations
@@ -51,10 +52,13 @@ def nstep_batch(data: dict, rows: jnp.ndarray, gamma: jnp.ndarray) -> dict:
     steps = jnp.sum(use, axis=1)
     discount = gamma ** jnp.arange(rows.shape[1], dtype=jnp.float32)
     last = jnp.maximum(steps.astype(jnp.int32) - 1, 0)
-    return {"obs": data["obs"][rows[:, 0]], "action": data["action"][rows[:, 0]],
-            "reward": jnp.sum(use * discount * r, axis=1),
-            "next_obs": data["next_obs"][jnp.take_along_axis(rows, last[:, None], axis=1)[:, 0]],
-            "terminated": jnp.sum(alive * d, axis=1), "truncated": u[:, 0], "steps": steps}
+    first, end = rows[:, 0], jnp.take_along_axis(rows, last[:, None], axis=1)[:, 0]
+    batch = {"obs": data["obs"][first], "action": data["action"][first],
+             "reward": jnp.sum(use * discount * r, axis=1), "next_obs": data["next_obs"][end],
+             "terminated": jnp.sum(alive * d, axis=1), "truncated": u[:, 0], "steps": steps}
+    if "state" in data:  # the privileged features go with their observations
+        batch.update(state=data["state"][first], next_state=data["next_state"][end])
+    return batch
 
 
 def nstep_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int, n: int, num_envs: int,

@@ -23,6 +23,11 @@ target is built from the second half, ``y = r + gamma^steps (1 - terminated) (mi
 batch; the actor's loss applies the critics with their running statistics. ``target_critic`` is
 kept equal to the critics (no Polyak average), so the state has one shape for both variants.
 
+Privileged critic inputs (an asymmetric actor-critic, Pinto et al., RSS 2018;
+``envs.privileged``): when the batch holds ``state`` and ``next_state``, every ``Q(s, .)`` above
+reads ``concat(s, state)`` and every ``Q(s', .)`` ``concat(s', next_state)`` (``critic_input``),
+while the actor still sees ``s`` alone, so the policy needs nothing the robot does not have.
+
 ``update_actor`` (a traced bool) gates the actor and temperature steps with ``lax.cond`` (TD3's
 delayed policy update, FastTD3's ``policy_frequency``): the critics and targets step every update,
 the actor and temperature only when it is true; skipped, their parameters and Adam states are left
@@ -102,6 +107,14 @@ def critic_init(key: jax.Array, obs_size: int, action_size: int, hidden: tuple[i
     return jax.vmap(lambda k: mlp_init(k, sizes, layer_norm, batch_renorm))(jax.random.split(key))
 
 
+def critic_input(batch: dict, obs: str = "obs", state: str = "state") -> jnp.ndarray:
+    """What the critics see of ``batch[obs]``: the observation, followed by the privileged
+    features ``batch[state]`` when the batch has them (an asymmetric actor-critic)."""
+    if state not in batch:
+        return batch[obs]
+    return jnp.concatenate([batch[obs], batch[state]], axis=-1)
+
+
 def critic_apply(params: Any, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
     """Q-values (2, ...) of the twin critics."""
     x = jnp.concatenate([obs, action], axis=-1)
@@ -127,13 +140,14 @@ def with_obs_stats(params: SACParams, stats: RunningStats) -> SACParams:
 
 def sac_init(key: jax.Array, agent: Agent, obs_size: int, action_size: int,
              hidden: tuple[int, ...], hyper: Hyper, critic_layer_norm: bool = False,
-             obs_stats: Optional[RunningStats] = None,
-             critic_batch_renorm: bool = False) -> tuple[SACParams, SACOptState]:
+             obs_stats: Optional[RunningStats] = None, critic_batch_renorm: bool = False,
+             state_size: int = 0) -> tuple[SACParams, SACOptState]:
     """Fresh parameters and Adam states; ``obs_stats``: the networks normalise their
-    observations with them (``with_obs_stats``); ``critic_batch_renorm``: CrossQ's critics."""
+    observations with them (``with_obs_stats``); ``critic_batch_renorm``: CrossQ's critics;
+    ``state_size``: privileged features the critics see after the observation."""
     k_actor, k_critic = jax.random.split(key)
     actor = agent.init(k_actor)
-    critic = critic_init(k_critic, obs_size, action_size, hidden, critic_layer_norm,
+    critic = critic_init(k_critic, obs_size + state_size, action_size, hidden, critic_layer_norm,
                          critic_batch_renorm)
     log_alpha = jnp.log(jnp.asarray(hyper.init_alpha, jnp.float32))
     params = SACParams(actor, critic, critic, log_alpha)
@@ -152,12 +166,15 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
     then the target update (CrossQ with ``crossq``: no target critics).
 
     ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs``, ``terminated``, ``truncated``
-    (and optionally ``steps``) with leading axis B. Returns new params, optimiser state and a dict
+    (and optionally ``steps``, and ``state`` / ``next_state``: privileged features that the
+    critics see after the observation, ``critic_input``, and the actor never does) with leading
+    axis B. Returns new params, optimiser state and a dict
     of scalar diagnostics."""
     k_next, k_actor = jax.random.split(key)
     alpha = jnp.exp(params.log_alpha)
 
     next_action, next_logp = agent.sample(params.actor, batch["next_obs"], k_next, hyper)
+    seen, next_seen = critic_input(batch), critic_input(batch, "next_obs", "next_state")
     discount = hyper.gamma ** batch["steps"] if "steps" in batch else hyper.gamma
 
     def soft_target(next_q):
@@ -165,16 +182,16 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
         return jax.lax.stop_gradient(batch["reward"] + discount * (1.0 - batch["terminated"]) * v)
 
     if not crossq:
-        target = soft_target(critic_apply(params.target_critic, batch["next_obs"], next_action))
+        target = soft_target(critic_apply(params.target_critic, next_seen, next_action))
     keep = 1.0 - batch["truncated"]
 
     def critic_loss(c):
         if crossq:
-            both, moved = critic_apply_train(c, jnp.concatenate([batch["obs"], batch["next_obs"]]),
+            both, moved = critic_apply_train(c, jnp.concatenate([seen, next_seen]),
                                              jnp.concatenate([batch["action"], next_action]))
             q, y = both[:, :keep.shape[0]], soft_target(both[:, keep.shape[0]:])
         else:
-            q, y, moved = critic_apply(c, batch["obs"], batch["action"]), target, None
+            q, y, moved = critic_apply(c, seen, batch["action"]), target, None
         err = jnp.sum(jnp.square(q - y[None]), axis=0)
         return jnp.sum(keep * err) / jnp.maximum(jnp.sum(keep), 1.0), (jnp.mean(q), moved)
 
@@ -189,7 +206,7 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
 
     def actor_loss(a):
         action, logp = agent.sample(a, batch["obs"], k_actor, hyper)
-        q = jnp.min(critic_apply(critic, batch["obs"], action), axis=0)
+        q = jnp.min(critic_apply(critic, seen, action), axis=0)
         return jnp.mean(alpha * logp - q), logp
 
     def actor_step(operand):

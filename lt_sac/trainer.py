@@ -23,6 +23,11 @@ nothing); ``curriculum``: per-layout counts in ``TrainState.scene_counts``, cred
 env step (the prefill's included) with the episodes that ended, from which the envs' scene
 distribution is rewritten for the next resets (``lt_sac.curriculum``).
 
+An env whose states carry ``info["privileged"]`` (``EnvConfig.privileged``) has those features
+stored with every transition (``state``, ``next_state``) and seen by the critics only
+(``lt_sac.sac``), for every algorithm whose critics are its own (not FT-SAC's or F-SAC's, which
+start from the source's).
+
 Any brax ``Env`` with a flat observation trains: ``terminated = done * (1 - truncation)`` uses
 ``info["truncation"]`` when the env has it; outcome counts use ``info["outcome"]`` when present
 (``envs.OUTCOMES`` codes).
@@ -90,11 +95,22 @@ class Trainer(NamedTuple):
 
 
 def _transition(state: State, action, next_state: State) -> dict:
+    """The replay row of one step; with the env's ``info["privileged"]`` also ``state`` and
+    ``next_state``, the critics' extra inputs of ``obs`` and ``next_obs``."""
     truncated = next_state.info.get("truncation", jnp.zeros_like(next_state.done))
     truncated = truncated.astype(jnp.float32) * next_state.done
-    return {"obs": state.obs, "action": action, "reward": next_state.reward,
-            "next_obs": next_state.obs, "terminated": next_state.done * (1.0 - truncated),
-            "truncated": truncated}
+    row = {"obs": state.obs, "action": action, "reward": next_state.reward,
+           "next_obs": next_state.obs, "terminated": next_state.done * (1.0 - truncated),
+           "truncated": truncated}
+    if "privileged" in state.info:
+        row.update(state=state.info["privileged"], next_state=next_state.info["privileged"])
+    return row
+
+
+def privileged_size(env: Env) -> int:
+    """Features of ``env``'s ``info["privileged"]`` (``envs.privileged``), 0 when it has none."""
+    info = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).info
+    return int(info["privileged"].shape[-1]) if "privileged" in info else 0
 
 
 def _episode_stats(next_state: State, returns: jnp.ndarray) -> dict:
@@ -148,6 +164,10 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         raise ValueError("obs_norm writes the statistics into the plain SAC actor's first layer: "
                          "it cannot be combined with a custom agent")
     agent = agent or gaussian_agent(obs_size, action_size, hidden, config.actor_layer_norm)
+    state_size = privileged_size(env)
+    if state_size and agent.init_params is not None:
+        raise ValueError(f"privileged critic inputs ({state_size} features) need critics of their "
+                         f"own size: algo {config.algo!r} starts from a source's networks")
     target_entropy = -float(action_size)
     n = config.num_envs
     n_scenes = _pool_size(env, config)
@@ -192,7 +212,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         k_sac, k_env, k_prefill, key = jax.random.split(key, 4)
         stats = init_stats(obs_size) if config.obs_norm else None
         params, opt = sac_init(k_sac, agent, obs_size, action_size, hidden, hyper,
-                               config.critic_layer_norm, stats, config.crossq)
+                               config.critic_layer_norm, stats, config.crossq, state_size)
         env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
         example = _transition(jax.tree_util.tree_map(lambda x: x[0], env_state),
                               jnp.zeros(action_size), jax.tree_util.tree_map(lambda x: x[0], env_state))

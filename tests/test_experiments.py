@@ -175,12 +175,16 @@ def test_geodesic_cells_are_tested_on_the_goals_of_every_other_cell():
     budget = generalist.FULL
     geodesic = [c for c in generalist.cells() if dict(c.env).get("reward") == "geodesic"]
     assert geodesic
+    assert any("privileged" in dict(c.env) for c in geodesic)
+    plain = generalist.tests(budget, False)
     for c in geodesic:
-        plain = generalist.tests(budget, False)
-        shaped = generalist.tests(budget, False, geodesic=True)
+        shaped = generalist.tests(budget, False, generalist.unshaped(c))
         assert [t[0] for t in shaped] == [t[0] for t in plain]
         for (_, scenario, env, _) in shaped:
             trained = EnvConfig(scenario=scenario, **dict(c.env))
             tested = EnvConfig(scenario=scenario, **dict(tuple(c.env) + tuple(env)))
             assert trained.goal_points > 0 and tested.goal_points == 0
-            assert tested.reward == "potential"
+            assert tested.reward == "potential" and "geodesic" not in tested.privileged
+            # what the critics alone saw of the fidelity, they still see (the policy never does)
+            assert ("fidelity" in tested.privileged) == ("fidelity" in trained.privileged)
+    assert generalist.unshaped(generalist.cells()[1]) == ()  # an unshaped cell: its own options

@@ -131,6 +131,23 @@ def test_every_pair_goal_is_a_goal_point_far_enough(env_walls):
     assert (np.linalg.norm(pairs[..., 3:5] - pairs[..., :2], axis=-1) >= 2.0 - 1e-6).all()
 
 
+def test_every_episode_carries_the_index_of_its_goal_point(env_walls):
+    """Resets and auto-resets: the carried goal point is the episode's goal, so the potential
+    reads the field of that goal and of no other."""
+    sims = jax.vmap(env_walls.reset)(jax.random.split(jax.random.PRNGKey(1), 256)).pipeline_state
+    points = np.asarray(env_walls.goal_points)[np.asarray(sims.scene_id), np.asarray(sims.goal_id)]
+    np.testing.assert_array_equal(points, np.asarray(sims.goal))
+    assert len(np.unique(np.asarray(sims.goal_id))) > 10  # not one index for every episode
+    state = jax.vmap(env_walls.reset)(jax.random.split(jax.random.PRNGKey(2), 64))
+    step = jax.jit(jax.vmap(env_walls.step))
+    for _ in range(40):  # random actions: many collisions, so many auto-resets
+        state = step(state, jnp.asarray(np.random.default_rng(_).uniform(-1, 1, (64, 2)), jnp.float32))
+    sim = state.pipeline_state
+    points = np.asarray(env_walls.goal_points)[np.asarray(sim.scene_id), np.asarray(sim.goal_id)]
+    np.testing.assert_array_equal(points, np.asarray(sim.goal))
+    assert int(np.sum(np.asarray(sim.episode) > 0)) > 0  # some of them reset
+
+
 def test_goals_per_scene_restricts_the_goals_of_any_reward():
     env = envs.make("a", goals_per_scene=4, episode_pairs=64)
     assert len(np.unique(np.asarray(env.pairs)[0, :, 3:5], axis=0)) <= 4
@@ -141,19 +158,16 @@ def test_goals_per_scene_restricts_the_goals_of_any_reward():
 def test_progress_telescopes_and_heading_follows_the_path(env_walls):
     step = jax.jit(lambda s, a: env_walls.step(s, a, auto_reset=False))
     state = jax.jit(env_walls.reset)(jax.random.PRNGKey(3))
-    start = env_walls._geodesic(env_walls._goal_field(state.pipeline_state), state.pipeline_state,
-                                state.pipeline_state.pose)[0]
+    start = env_walls._geodesic(state.pipeline_state, state.pipeline_state.pose)[0]
     rng = np.random.default_rng(0)
     total = 0.0
     for _ in range(60):
         before = state.pipeline_state
         state = step(state, jnp.asarray(rng.uniform(-1, 1, 2), jnp.float32))
         total += float(state.metrics["reward_progress"])
-        d_now, heading = env_walls._geodesic(env_walls._goal_field(before), before,
-                                             state.pipeline_state.pose)
+        d_now, heading = env_walls._geodesic(before, state.pipeline_state.pose)
         assert float(state.metrics["reward_heading"]) == pytest.approx(-0.1 * abs(float(heading)), abs=1e-5)
         if float(state.done):
             break
-    end = env_walls._geodesic(env_walls._goal_field(state.pipeline_state), state.pipeline_state,
-                              state.pipeline_state.pose)[0]
+    end = env_walls._geodesic(state.pipeline_state, state.pipeline_state.pose)[0]
     assert total == pytest.approx(float(start - end), abs=1e-4)

@@ -1,0 +1,147 @@
+"""Privileged critic inputs (an asymmetric actor-critic): the env's features against what they
+describe, their way through the buffer and n-step windows, and a probe whose value only the
+privileged critic can learn.
+
+The probe is a one-step bandit with a hidden context: every episode draws ``c`` in {-1, +1},
+given in ``info["privileged"]`` and never in the observation (a constant), and pays ``c * a0``.
+Its Q is ``c * a0``: a critic that sees ``c`` can fit it exactly, one that does not is left with
+the loss of predicting ``E[c a0 | a] = 0``, ``2 E[a0^2]`` over the twin critics.
+"""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+import envs
+from envs import fidelity, privileged
+from lt_sac.config import make_config
+from lt_sac.nstep import nstep_batch
+from lt_sac.trainer import make_train, make_trainer, privileged_size
+from conftest import ProbeEnv
+from test_nstep import Schedule, G
+
+
+class HiddenContext(ProbeEnv):
+    """One step per episode; context ``c`` drawn per episode, reward ``c * a0`` (terminated)."""
+    OBS_SIZE, ACT_SIZE = 1, 2
+
+    def __init__(self, show_critic: bool):
+        self.show_critic = show_critic
+
+    def _state(self, key, reward, done):
+        c = jnp.where(jax.random.bernoulli(key), 1.0, -1.0)
+        info = {"truncation": jnp.zeros(())}
+        if self.show_critic:
+            info["privileged"] = c[None]
+        return State(pipeline_state=(c, key), obs=jnp.ones(1), reward=reward, done=done,
+                     metrics={}, info=info)
+
+    def reset(self, rng):
+        return self._state(rng, jnp.zeros(()), jnp.zeros(()))
+
+    def step(self, state, action):
+        c, key = state.pipeline_state
+        return self._state(jax.random.fold_in(key, 1), c * action[0], jnp.ones(()))
+
+
+def test_the_privileged_critic_learns_a_value_the_actor_cannot_see():
+    config = make_config(hidden=(32, 32), num_envs=8, batch_size=128, buffer_size=4096,
+                         learning_starts=256, chunk_iterations=250, total_steps=256 + 8 * 1500)
+    losses = {}
+    for show in (True, False):
+        env = HiddenContext(show)
+        state, metrics = jax.jit(make_train(config, env))(jax.random.PRNGKey(0))
+        losses[show] = float(metrics["critic_loss"][-1])
+        inputs = state.params.critic[0]["w"].shape[1]  # twin critics: (2, in, hidden)
+        assert inputs == 1 + show + 2  # observation, the context when shown, action
+        assert state.params.actor[0]["w"].shape[0] == 1  # the actor: the observation only
+        assert ("state" in state.buffer.data) == show
+        assert privileged_size(env) == int(show)
+    assert losses[True] < 0.1 * losses[False], losses
+
+
+def test_the_buffer_keeps_each_observations_features_and_windows_carry_them():
+    class Tagged(Schedule):  # features 10 * position, for obs and next_obs alike
+        def reset(self, rng):
+            s = super().reset(rng)
+            return s.replace(info={**s.info, "privileged": 10.0 * s.obs})
+
+        def step(self, state, action):
+            s = super().step(state, action)
+            return s.replace(info={**s.info, "privileged": 10.0 * s.obs})
+
+    config = make_config(hidden=(8,), num_envs=4, batch_size=8, buffer_size=128, learning_starts=80,
+                         chunk_iterations=1, total_steps=84, n_step=3, gamma=G)
+    buffer = jax.jit(make_trainer(config, Tagged()).init)(jax.random.PRNGKey(0), config.hyper()).buffer
+    data, filled = buffer.data, int(buffer.size)
+    np.testing.assert_array_equal(data["state"], 10.0 * data["obs"])
+    np.testing.assert_array_equal(data["next_state"], 10.0 * data["next_obs"])
+    rows = jnp.arange(filled - 8)[:, None] + 4 * jnp.arange(3)
+    batch = nstep_batch(data, rows, jnp.float32(G))
+    np.testing.assert_array_equal(batch["state"], 10.0 * batch["obs"])
+    np.testing.assert_array_equal(batch["next_state"], 10.0 * batch["next_obs"])
+
+
+@pytest.fixture(scope="module")
+def walls():
+    return envs.make("random", worlds="walls", reward="geodesic", random_layouts=2, episode_pairs=32,
+                     heading_offset=math.pi, privileged=("geodesic", "fidelity"),
+                     randomize=(("latency", 0, 1), ("lidar_noise", 0.0, 0.02), ("dropout", 0, 0.1)))
+
+
+def test_features_are_the_path_and_the_drawn_fidelity_of_the_new_state(walls):
+    assert walls.privileged_size == 9 == privileged_size(walls)
+    assert walls.observation_size == envs.make("a").observation_size  # the actor's view unchanged
+    state = jax.vmap(walls.reset)(jax.random.split(jax.random.PRNGKey(0), 32))
+    step = jax.jit(jax.vmap(walls.step))
+    rng = np.random.default_rng(0)
+    resets = 0
+    for _ in range(30):
+        state = step(state, jnp.asarray(rng.uniform(-1, 1, (32, 2)), jnp.float32))
+        resets += int(np.sum(np.asarray(state.done)))
+        sim, got = state.pipeline_state, np.asarray(state.info["privileged"])
+        d, heading = jax.vmap(walls._geodesic)(sim, sim.pose)  # of the state that obs is of
+        np.testing.assert_allclose(got[:, 0], np.clip(np.asarray(d) / walls.diagonal, 0, 2), atol=1e-6)
+        np.testing.assert_allclose(got[:, 1:3], np.stack([np.cos(heading), np.sin(heading)], 1),
+                                   atol=1e-6)
+        fid = sim.fidelity
+        np.testing.assert_allclose(got[:, 3], np.asarray(fid.lidar_noise) / 0.02, atol=1e-6)
+        np.testing.assert_allclose(got[:, 4], np.asarray(fid.dropout) / 0.1, atol=1e-6)
+        np.testing.assert_array_equal(got[:, 5], np.asarray(fid.latency, np.float32))
+        np.testing.assert_array_equal(got[:, 6:8], 0.0)  # motor noise, coupling: off
+        np.testing.assert_array_equal(got[:, 8], 1.0)  # no acceleration limits
+    assert resets > 0  # auto-resets happened: their features are the new episode's
+    assert set(np.unique(got[:, 5])) == {0.0, 1.0}
+
+
+def test_fidelity_features_scale_each_value_by_its_range():
+    spec = fidelity.spec_of(envs.EnvConfig(randomize=(("motor_noise", 0.0, 0.2), ("accel", 1.0, 2.0))))
+    fid = fidelity.Fidelity(jnp.float32(0), jnp.float32(0), jnp.int32(0), jnp.float32(0.05),
+                            jnp.float32(0), jnp.array([1.5, 19.4]))
+    np.testing.assert_allclose(privileged.fidelity_features(fid, spec), [0, 0, 0, 0.25, 0, 0.75])
+
+
+@pytest.mark.parametrize("option, message", [
+    (("geodesic",), "reads the fields of reward='geodesic'"),
+    (("speed",), "privileged 'speed' is unknown; allowed: geodesic, fidelity"),
+    (("fidelity", "fidelity"), "names a feature twice"),
+    ("fidelity", "must be a list of names"),
+])
+def test_bad_privileged_options_are_named(option, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        envs.EnvConfig(privileged=option)
+
+
+def test_privileged_critics_need_critics_of_their_own():
+    """An agent that starts from a source's networks (FT-SAC, F-SAC: ``init_params``) is refused;
+    one that only brings its actor (T-SAC, LT-SAC, the residual policy) gets the wider critics."""
+    config = make_config(hidden=(8,), num_envs=2, total_steps=64, learning_starts=16, batch_size=8)
+    actor_only = make_trainer(config, HiddenContext(False)).agent
+    trainer = make_trainer(config, HiddenContext(True), actor_only)
+    params = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), config.hyper()).params
+    assert params.critic[0]["w"].shape[1] == 1 + 1 + 2
+    with pytest.raises(ValueError, match="privileged critic inputs \\(1 features\\) need critics"):
+        make_trainer(config, HiddenContext(True), actor_only._replace(init_params=lambda p: p))
