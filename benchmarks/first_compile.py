@@ -6,8 +6,8 @@ Each run's ``summary.json`` says how long the run took to reach its first chunk 
 building the env and networks, the compiles, init and the replay prefill) and how long each
 ahead-of-time step took (``compile_s``: ``chunk``, ``alongside`` = init's compile and the prefill,
 ``evaluation``, which compiles in the background while the first chunks train); the process's
-whole wall-clock (imports included) is measured here. The default run is the CLI's default (the
-``fast`` preset on (a)) cut to a few chunks.
+whole wall-clock (imports included) is measured here. The default run is the CLI's default (its
+default preset on (a)) cut to a few chunks.
 
     python benchmarks/first_compile.py [--steps N] [--out benchmarks/results/first_compile.json]
 """

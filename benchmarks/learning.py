@@ -19,8 +19,10 @@ seconds (chunks) are reported too. Env steps count the prefill (``learning_start
 of every iteration (``num_envs`` per iteration); updates are ``chunk_iterations x
 updates_per_iteration`` per chunk.
 
-Runs (budgets are flags; ``--preset``, default ``recipe``, the CLI's default learner, picks the
-learner of the (a), (c) and (f) runs; ``--preset fast`` measures the ``fast`` preset):
+Runs (budgets are flags; ``--preset``, default ``recipe``, the learner of the committed
+``learning_recipe.json`` and ``learning_hold_transfer.json``, picks the learner of the (a), (c) and
+(f) runs; ``--preset geodesic`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
+the transfer runs' FT-SAC needs ``recipe``: its critics are its source's):
 
 - (a), seeds 0, 1, 2 one at a time, each a ``--budget-a`` (360 s) run: the time / env steps /
   updates at the first evaluation with success >= 0.9 and >= 0.95, and whether it held: the
@@ -395,7 +397,7 @@ def parse_args(argv=None):
     p.add_argument("--vmap-seeds", type=int, help=f"vmapped seeds on (a), default {FULL['vmap_seeds']}")
     p.add_argument("--cf-seeds", type=int, help=f"vmapped seeds on (c) and (f), default {FULL['cf_seeds']}")
     p.add_argument("--preset", default="recipe", help="learner of the (a), (c), (f) runs (default "
-                                                      "recipe, the CLI's default)")
+                                                      "recipe; geodesic: the CLI's default)")
     p.add_argument("--eval-trials", type=int, help=f"trials per evaluation, default {FULL['eval_trials']}")
     p.add_argument("--paper-chunk", type=int, help="chunk_iterations of the paper run (default the preset's 5000)")
     p.add_argument("--fast-chunk", type=int, help="chunk_iterations of fast runs (default the preset's 500)")

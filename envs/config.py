@@ -105,7 +105,7 @@ class EnvConfig:
     its own, except with reward='geodesic' (one distance field per goal point: 32)."""
     privileged: tuple = ()
     """[O] features of the state that only the critics see, in ``info["privileged"]``: names of
-    envs.privileged (geodesic, fidelity; geodesic needs reward='geodesic'); () for none."""
+    envs.privileged (geodesic, fidelity, movers; geodesic needs reward='geodesic'); () for none."""
     slots: Optional[tuple] = None
     """[O] (circles, boxes, movers, segments) padding; None: the least the pool needs. Equal
     slots let differently made envs share one compiled step."""

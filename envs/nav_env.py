@@ -131,7 +131,7 @@ class NavEnv(Env):
     @property
     def privileged_size(self) -> int:
         """Features of ``info["privileged"]`` (0: none)."""
-        return privileged.size(self.config.privileged)
+        return privileged.size(self.config.privileged, self.slots.movers)
 
     @property
     def backend(self) -> str:
@@ -267,13 +267,18 @@ class NavEnv(Env):
     def _privileged(self, sim: SimState) -> dict:
         """``{"privileged": (P,)}``, the critics' extra features of ``sim`` (``envs.privileged``),
         or {} without ``EnvConfig.privileged``."""
-        names = self.config.privileged
-        if not names:
+        cfg = self.config
+        if not cfg.privileged:
             return {}
+        movers, t = self.scene(sim).movers, sim.step * cfg.dt
         parts = {"fidelity": lambda: privileged.fidelity_features(sim.fidelity, self.fidelity_spec),
                  "geodesic": lambda: privileged.geodesic_features(*self._geodesic(sim, sim.pose),
-                                                                 self.diagonal)}
-        return {"privileged": jnp.concatenate([parts[n]() for n in names])}
+                                                                 self.diagonal),
+                 "movers": lambda: privileged.mover_features(
+                     mover_positions(movers, sim.mover_offset, t),
+                     mover_positions(movers, sim.mover_offset, t + cfg.dt), movers.active,
+                     sim.pose, cfg.dt, cfg.range_max, cfg.v_max)}
+        return {"privileged": jnp.concatenate([parts[n]() for n in cfg.privileged])}
 
     def _noisy(self, key, scan, fid: fidelity.Fidelity):
         """``scan`` with the episode's noise and dropouts (none for ``key`` None: a reset)."""

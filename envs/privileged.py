@@ -14,7 +14,10 @@ next episode's after an auto-reset, as ``obs`` is):
 - ``fidelity`` (6): this episode's drawn imperfections (``envs.fidelity``), each over the top of
   its range (0 where the range is 0): LiDAR noise, dropout rate, latency, motor noise, coupling,
   and the linear acceleration limit (1 without limits); what a delayed, noisy system's value
-  depends on and a single observation cannot show.
+  depends on and a single observation cannot show;
+- ``movers`` (4 per mover slot): each mover's position relative to the robot, in the robot's frame
+  over ``range_max``, and its velocity over the period to come, in the same frame over ``v_max``
+  (0 for empty slots): what one scan cannot show of (f)'s traffic.
 """
 from __future__ import annotations
 
@@ -24,16 +27,17 @@ import jax.numpy as jnp
 
 from envs import fidelity
 
-NAMES = ("geodesic", "fidelity")
-SIZES = {"geodesic": 3, "fidelity": len(fidelity.NAMES)}
+NAMES = ("geodesic", "fidelity", "movers")
+SIZES = {"geodesic": 3, "fidelity": len(fidelity.NAMES), "movers": 4}
+"""Features per name (``movers``: per mover slot)."""
 MAX_DISTANCE = 2.0
 """Clip of the geodesic distance in diagonals: a blocked cell's value (``geodesic.UNREACHED``)
 reads as far, not as 50 m."""
 
 
-def size(names: Sequence[str]) -> int:
-    """Features of ``names`` (0 for none)."""
-    return sum(SIZES[n] for n in names)
+def size(names: Sequence[str], mover_slots: int) -> int:
+    """Features of ``names`` (0 for none) in an env of ``mover_slots`` mover slots."""
+    return sum(SIZES[n] * (mover_slots if n == "movers" else 1) for n in names)
 
 
 def geodesic_features(distance: jnp.ndarray, path_heading: jnp.ndarray,
@@ -51,3 +55,18 @@ def fidelity_features(fid: fidelity.Fidelity, spec: fidelity.Spec) -> jnp.ndarra
     tops = [hi for _, hi in spec.ranges]
     return jnp.stack([jnp.asarray(v, jnp.float32) / top if top > 0 else jnp.zeros((), jnp.float32)
                       for v, top in zip(values, tops)])
+
+
+def mover_features(now: jnp.ndarray, later: jnp.ndarray, active: jnp.ndarray, pose: jnp.ndarray,
+                   dt: float, range_max: float, v_max: float) -> jnp.ndarray:
+    """(4 M,): per mover, (x, y) / ``range_max`` and (vx, vy) / ``v_max`` in the frame of ``pose``
+    (x m, y m, yaw rad), from its centres ``now`` and ``later`` (M, 2) m, ``dt`` s apart; 0 where
+    not ``active`` (M,)."""
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+
+    def robot_frame(v):
+        return jnp.stack([c * v[:, 0] + s * v[:, 1], c * v[:, 1] - s * v[:, 0]], axis=-1)
+
+    position = robot_frame(now - pose[:2]) / range_max
+    velocity = robot_frame((later - now) / dt) / v_max
+    return jnp.where(active[:, None], jnp.concatenate([position, velocity], axis=-1), 0.0).reshape(-1)

@@ -29,7 +29,12 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   control; its tests draw their goals as every other cell's do (``UNSHAPED``);
 - on top of the best of those (mixed, DR, last action, geodesic), the inputs: 90 beams instead of
   41, the last 8 commanded actions, 3 stacked scans; and 200 training layouts instead of 40 (16
-  goal points each, for the fields' memory), with the potential reward as its control.
+  goal points each, for the fields' memory), with the potential reward as its control;
+- privileged critics (``envs.privileged``, an asymmetric actor-critic: the critics see features
+  the policy does not, the policy and what is exported stay as they were), with the geodesic
+  potential: on mixed, DR, last action, the path (the geodesic distance and direction) and this
+  episode's drawn fidelity, each alone and both; on mixed without DR, the path; on walls only,
+  the path, and with DR and the last action, the path and the fidelity.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -133,7 +138,16 @@ def cells(quick: bool = False) -> list[Cell]:
                  label="mixed, DR, last action, geodesic, critics see fidelity"),
             Cell("generalist-walls-critic-path", "random", "sac",
                  env=walls + geo + (("privileged", ("geodesic",)),),
-                 label="walls only, geodesic, critics see path")]
+                 label="walls only, geodesic, critics see path"),
+            Cell("generalist-critic-path", "random", "sac",
+                 env=mixed + dr + actions + geo + (("privileged", ("geodesic",)),),
+                 label="mixed, DR, last action, geodesic, critics see path"),
+            Cell("generalist-mixed-critic-path", "random", "sac",
+                 env=mixed + geo + (("privileged", ("geodesic",)),),
+                 label="mixed, geodesic, critics see path"),
+            Cell("generalist-walls-dr-critic-path-fidelity", "random", "sac",
+                 env=walls + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),),
+                 label="walls only, DR, last action, geodesic, critics see path + fidelity")]
     return [grid[1], grid[5]] if quick else grid
 
 

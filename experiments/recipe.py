@@ -17,7 +17,7 @@ after every chunk:
   history of 3 (the movers of (f) have a velocity that one scan cannot show), the geodesic
   potential (``GEODESIC``; it helped the generalist, experiments/generalist.py), and the same with
   the path's length and direction given to the critics alone (``envs.privileged``: the reward is
-  then a function of what the critics see).
+  then a function of what the critics see), and on (f) the movers' positions and velocities too.
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -30,7 +30,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 45 cells, ~2 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 46 cells, ~2 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
@@ -88,7 +88,12 @@ VARIANTS = {
     "best-geodesic": ("best + geodesic potential", RECIPE, REWARD + GEODESIC),
     "best-geodesic-critic": ("best + geodesic potential, critics see the path", RECIPE,
                              REWARD + GEODESIC + (("privileged", ("geodesic",)),)),
+    "best-geodesic-critic-movers": ("best + geodesic potential, critics see the path and movers",
+                                    RECIPE, REWARD + GEODESIC
+                                    + (("privileged", ("geodesic", "movers")),)),
 }
+ARENAS_OF = {"best-geodesic-critic-movers": ("f",)}
+"""Variants measured on some of ``ARENAS`` only (the movers' features on the arena with movers)."""
 QUICK_VARIANTS = ("fast", "delay2", "best")
 """The quick budget (CI) checks that the table is produced, on (a) with three variants."""
 COLUMNS = (("scenario", "arena", 0), ("label", "learner", 0), ("seeds", "seeds", 0),
@@ -110,7 +115,7 @@ def cells(budget: Budget) -> list[Cell]:
     chunk = dict(budget.overrides).get("chunk_iterations", 500)
     out = []
     for s in arenas:
-        for name in names:
+        for name in [n for n in names if s in ARENAS_OF.get(n, ARENAS)]:
             label, config, env = VARIANTS[name]
             config = dict(config, eval_every=1)
             if budget == FULL:

@@ -43,9 +43,10 @@ class TrainConfig:
     """f-sac: leading layers of actor and critics kept frozen (1: the input layer)."""
     preset: str = "fast"
     """'fast' (the quickest configuration to 0.9 success on (a) of the first measurements, which
-    every committed experiment records; the field defaults are its values), 'recipe' (the CLI's
-    default: ``fast`` with the reward and the learner options that won in experiments/recipe.py)
-    or 'paper' (Table 1)."""
+    every committed experiment records; the field defaults are its values), 'recipe' (``fast``
+    with the reward and the learner options that won in experiments/recipe.py), 'geodesic' (the
+    CLI's default: the recipe on the geodesic potential, whose path the critics see) or 'paper'
+    (Table 1)."""
     env: tuple = ()
     """Extra env options as ((name, value), ...), applied after the algorithm's and preset's."""
     num_envs: int = 16
@@ -196,9 +197,11 @@ class TrainConfig:
         if self.crossq and self.algo in ("ft-sac", "f-sac"):
             raise ValueError(f"crossq builds its own critics; algo {self.algo!r} starts from the "
                              f"source's")
-        if self.algo in ("ft-sac", "f-sac") and dict(self.env).get("privileged"):
-            raise ValueError(f"env option privileged = {list(dict(self.env)['privileged'])} needs "
-                             f"critics of their own; algo {self.algo!r} starts from the source's")
+        privileged = self.env_options().get("privileged")
+        if self.algo in ("ft-sac", "f-sac") and privileged:
+            raise ValueError(f"env option privileged = {list(privileged)} (preset {self.preset!r} "
+                             f"or env) needs critics of their own; algo {self.algo!r} starts from "
+                             f"the source's: use preset 'recipe', or set privileged = []")
         if self.algo in TRANSFER_ALGOS:
             if self.obs_norm:
                 raise ValueError(f"obs_norm applies to sac and l-sac; algo {self.algo!r} acts "
@@ -296,6 +299,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # [M] see README "Recipe" (experiments/recipe.py): fast's networks, envs, update-to-data
     # ratio and schedule, with 3-step returns (and the reward of PRESET_ENV["recipe"]).
     "recipe": dict(FAST, n_step=3),
+    # [M] see README "Presets": the recipe's learner, trained on the geodesic potential with the
+    # path given to the critics (experiments/recipe.py, best-geodesic-critic).
+    "geodesic": dict(FAST, n_step=3),
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
                   updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
@@ -308,6 +314,11 @@ PRESET_ENV: dict[str, dict[str, Any]] = {
     # [M] the heading correction, progress as a potential (envs.reward) and collision -10
     # (experiments.best: every failure on (c) and (f) is a collision); with 3-step returns.
     "recipe": {"heading_offset": math.pi, "reward": "potential", "collision_reward": -10.0},
+    # [M] the recipe's, with the shortest-path potential (envs.geodesic; a goal point per episode
+    # pair, so goals are drawn as without it) and its length and direction seen by the critics
+    # only (envs.privileged): the policy's inputs are the recipe's.
+    "geodesic": {"heading_offset": math.pi, "reward": "geodesic", "collision_reward": -10.0,
+                 "goals_per_scene": 1024, "privileged": ("geodesic",)},
     # [P] the reward exactly as written.
     "paper": {},
 }

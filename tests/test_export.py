@@ -48,8 +48,9 @@ CASES = {  # name: TrainConfig fields; "pretrained" names another case
     "residual": dict(algo="residual", scenario="a", hidden=(8,), pretrained="src-raw", env=SHORT),
     "zero-shot": dict(algo="zero-shot", scenario="e", hidden=(8,), pretrained="src-biom", env=SHORT),
     "ft-sac": dict(algo="ft-sac", scenario="b", hidden=(16, 16), pretrained="src-raw", env=SHORT),
-    "actions": dict(algo="sac", scenario="c", hidden=(8,),
-                    env={"action_history": 2, "randomize": (("latency", 0, 2),), **SHORT}),
+    "actions": dict(algo="sac", scenario="c", hidden=(8,),  # and critics with privileged inputs
+                    env={"action_history": 2, "randomize": (("latency", 0, 2),), "reward": "geodesic",
+                         "privileged": ("geodesic", "fidelity"), **SHORT}),
 }
 """Each case costs a compile of its init and one of its recording (10-30 s on a loaded 2-core
 machine): src-raw and t-sac run in the fast lane, the others are marked slow."""

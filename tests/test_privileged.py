@@ -117,6 +117,28 @@ def test_features_are_the_path_and_the_drawn_fidelity_of_the_new_state(walls):
     assert set(np.unique(got[:, 5])) == {0.0, 1.0}
 
 
+def test_mover_features_are_where_the_movers_are_and_go_in_the_robots_frame():
+    env = envs.make("f", privileged=("movers",))
+    m = env.slots.movers
+    assert env.privileged_size == 4 * m and m >= 6
+    step = jax.jit(lambda s, a: env.step(s, a, auto_reset=False))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(4))
+    for _ in range(5):
+        seen = np.asarray(state.info["privileged"]).reshape(m, 4)
+        now = env.telemetry(state)
+        after = env.telemetry(step(state, jnp.zeros(2)))
+        x, y, yaw = np.asarray(now["pose"], np.float64)
+        back = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])  # robot -> world
+        active = np.asarray(now["mover_active"])
+        world = seen[:, :2] @ back.T * env.config.range_max + [x, y]
+        np.testing.assert_allclose(world[active], np.asarray(now["movers"])[active, :2], atol=1e-4)
+        moved = seen[:, 2:] @ back.T * env.config.v_max * env.config.dt
+        np.testing.assert_allclose(moved[active], np.asarray(after["movers"] - now["movers"])[active, :2],
+                                   atol=1e-4)
+        np.testing.assert_array_equal(seen[~active], 0.0)
+        state = step(state, jnp.array([0.5, 0.3]))
+
+
 def test_fidelity_features_scale_each_value_by_its_range():
     spec = fidelity.spec_of(envs.EnvConfig(randomize=(("motor_noise", 0.0, 0.2), ("accel", 1.0, 2.0))))
     fid = fidelity.Fidelity(jnp.float32(0), jnp.float32(0), jnp.int32(0), jnp.float32(0.05),
@@ -126,7 +148,7 @@ def test_fidelity_features_scale_each_value_by_its_range():
 
 @pytest.mark.parametrize("option, message", [
     (("geodesic",), "reads the fields of reward='geodesic'"),
-    (("speed",), "privileged 'speed' is unknown; allowed: geodesic, fidelity"),
+    (("speed",), "privileged 'speed' is unknown; allowed: geodesic, fidelity, movers"),
     (("fidelity", "fidelity"), "names a feature twice"),
     ("fidelity", "must be a list of names"),
 ])
@@ -145,3 +167,12 @@ def test_privileged_critics_need_critics_of_their_own():
     assert params.critic[0]["w"].shape[1] == 1 + 1 + 2
     with pytest.raises(ValueError, match="privileged critic inputs \\(1 features\\) need critics"):
         make_trainer(config, HiddenContext(True), actor_only._replace(init_params=lambda p: p))
+
+
+def test_presets_with_privileged_critics_refuse_the_source_critics_of_ft_and_f_sac():
+    for algo in ("ft-sac", "f-sac"):
+        with pytest.raises(ValueError, match="needs critics of their own.*use preset 'recipe'"):
+            make_config("geodesic", algo=algo, pretrained="src")
+        cleared = make_config("geodesic", algo=algo, pretrained="src", env=(("privileged", ()),))
+        assert cleared.env_options()["privileged"] == ()
+    assert make_config("geodesic", algo="t-sac", pretrained="src").env_options()["privileged"] == ("geodesic",)
