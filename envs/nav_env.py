@@ -99,8 +99,8 @@ class NavEnv(Env):
                 geodesic.distance_fields(sc, g, cfg.robot_radius) for sc, g in zip(scenes, goals)]))
             self.geodesic_origin = geodesic.grid_origin(float(self.scenes.half[0]))
             # (S, P) each pair's goal point: found once here, carried per episode (SimState.goal_id)
-            nearest = np.sum((np.asarray(self.pairs)[:, :, None, 3:] - np.stack(goals)[:, None]) ** 2, -1)
-            self.pair_goal_ids = jnp.asarray(np.argmin(nearest, axis=-1), jnp.int32)
+            gap = np.asarray(self.pairs)[:, :, None, 3:] - np.stack(goals)[:, None]  # (S, P, G, 2)
+            self.pair_goal_ids = jnp.asarray(np.argmin(np.sum(gap ** 2, -1), axis=-1), jnp.int32)
         # Mover centres at PHASE_TABLE evenly spaced arc offsets: reset-time phase candidates.
         arcs = jnp.arange(PHASE_TABLE) / PHASE_TABLE
         self.phase_table = jax.jit(jax.vmap(lambda mv: jax.vmap(
@@ -311,14 +311,16 @@ class NavEnv(Env):
             offset = jnp.zeros_like(movers.s0)
             centres = mover_positions(movers, offset, jnp.zeros(()))
         start, goal = pair[:3], pair[3:]
-        goal_id = self.pair_goal_ids[sid, pid] if cfg.reward == "geodesic" else jnp.zeros((), jnp.int32)
+        geodesic_goal = cfg.reward == "geodesic"
+        goal_id = self.pair_goal_ids[sid, pid] if geodesic_goal else jnp.zeros((), jnp.int32)
         k_hist = self.observer.history
         stop = jnp.array([-1.0, 0.0])  # the action of v = 0, w = 0
         sim = SimState(
             pose=start, goal=goal, vel=jnp.zeros(2),
             pending=jnp.tile(stop, (max(self.fidelity_spec.max_latency, cfg.action_history, 1), 1)),
             fidelity=fidelity.draw(jax.random.fold_in(key, 3), self.fidelity_spec),
-            scene_id=sid, goal_id=goal_id, scene_cdf=scene_cdf, mover_offset=offset, step=jnp.zeros((), jnp.int32),
+            scene_id=sid, goal_id=goal_id, scene_cdf=scene_cdf, mover_offset=offset,
+            step=jnp.zeros((), jnp.int32),
             distance=jnp.linalg.norm(goal - start[:2]), stuck=jnp.zeros((), jnp.int32),
             episode_return=jnp.zeros(()), history=jnp.zeros((k_hist, self.observer.scan_size)),
             episode=jnp.asarray(episode, jnp.int32), key=sim_key)

@@ -51,7 +51,8 @@ def geodesic_features(distance: jnp.ndarray, path_heading: jnp.ndarray,
 def fidelity_features(fid: fidelity.Fidelity, spec: fidelity.Spec) -> jnp.ndarray:
     """(6,): ``fid``'s values in ``fidelity.NAMES``' order, each over its range's top (0 where the
     top is 0); the acceleration's linear limit only."""
-    values = (fid.lidar_noise, fid.dropout, fid.latency, fid.motor_noise, fid.coupling, fid.accel[0])
+    values = (fid.lidar_noise, fid.dropout, fid.latency, fid.motor_noise, fid.coupling,
+              fid.accel[0])
     tops = [hi for _, hi in spec.ranges]
     return jnp.stack([jnp.asarray(v, jnp.float32) / top if top > 0 else jnp.zeros((), jnp.float32)
                       for v, top in zip(values, tops)])

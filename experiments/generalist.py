@@ -33,8 +33,9 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
 - privileged critics (``envs.privileged``, an asymmetric actor-critic: the critics see features
   the policy does not, the policy and what is exported stay as they were), with the geodesic
   potential: on mixed, DR, last action, the path (the geodesic distance and direction) and this
-  episode's drawn fidelity, each alone and both; on mixed without DR, the path; on walls only,
-  the path, and with DR and the last action, the path and the fidelity.
+  episode's drawn fidelity, each alone and both; on mixed without DR, the path, also for 500 k
+  steps and for 1 M steps with the learning rate decayed to 10% (``LONG``); on walls only, the
+  path, and with DR and the last action, the path and the fidelity.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -147,7 +148,14 @@ def cells(quick: bool = False) -> list[Cell]:
                  label="mixed, geodesic, critics see path"),
             Cell("generalist-walls-dr-critic-path-fidelity", "random", "sac",
                  env=walls + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),),
-                 label="walls only, DR, last action, geodesic, critics see path + fidelity")]
+                 label="walls only, DR, last action, geodesic, critics see path + fidelity"),
+            Cell("generalist-mixed-critic-path-500k", "random", "sac",
+                 env=mixed + geo + (("privileged", ("geodesic",)),),
+                 config=(("total_steps", 2 * STEPS),),
+                 label="mixed, geodesic, critics see path, 500 k steps"),
+            Cell("generalist-mixed-critic-path-long", "random", "sac",
+                 env=mixed + geo + (("privileged", ("geodesic",)),), config=LONG,
+                 label="mixed, geodesic, critics see path, 1 M steps, lr decay")]
     return [grid[1], grid[5]] if quick else grid
 
 

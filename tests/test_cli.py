@@ -54,7 +54,8 @@ CASES = [  # (argv, text the message must contain)
     (["--sweep", "lr=0.1,fast"], "lr=0.1,fast"),
     (["--sweep", "lr=0.001,-1"], "lr = -1.0"),
     (["--env", "privileged=geodesic"], "must be a list of names"),
-    (["--env", 'privileged=["geodesic"]'], "reads the fields of reward='geodesic'"),
+    (["--preset", "recipe", "--env", 'privileged=["geodesic"]'],
+     "reads the fields of reward='geodesic'"),
     (["--algo", "ft-sac", "--pretrained", "no-such-run", "--env", 'privileged=["fidelity"]'],
      "needs critics of their own"),
 ]
