@@ -12,12 +12,16 @@ next episode's after an auto-reset, as ``obs`` is):
   heading relative to the robot's yaw. With the geodesic reward this is the potential the reward
   is made of, so the critics see a reward that is a function of what they are given.
 - ``fidelity`` (6): this episode's drawn imperfections (``envs.fidelity``), each over the top of
-  its range (0 where the range is 0): LiDAR noise, dropout rate, latency, motor noise, coupling,
+  its range (0 where that top is 0): LiDAR noise, dropout rate, latency, motor noise, coupling,
   and the linear acceleration limit (1 without limits); what a delayed, noisy system's value
   depends on and a single observation cannot show;
 - ``movers`` (4 per mover slot): each mover's position relative to the robot, in the robot's frame
   over ``range_max``, and its velocity over the period to come, in the same frame over ``v_max``
   (0 for empty slots): what one scan cannot show of (f)'s traffic.
+
+Measured (experiments/README.md, "The recipe" and "Generalist"): the path is what pays (from
+scratch on (c), pooled success 0.864 -> 0.969; held-out layouts 0.829 -> 0.895); the fidelity
+alone and the movers did not help.
 """
 from __future__ import annotations
 
