@@ -134,14 +134,15 @@ def test_every_pair_goal_is_a_goal_point_far_enough(env_walls):
 def test_every_episode_carries_the_index_of_its_goal_point(env_walls):
     """Resets and auto-resets: the carried goal point is the episode's goal, so the potential
     reads the field of that goal and of no other."""
-    sims = jax.vmap(env_walls.reset)(jax.random.split(jax.random.PRNGKey(1), 256)).pipeline_state
+    reset = jax.jit(jax.vmap(env_walls.reset))
+    sims = reset(jax.random.split(jax.random.PRNGKey(1), 256)).pipeline_state
     points = np.asarray(env_walls.goal_points)[np.asarray(sims.scene_id), np.asarray(sims.goal_id)]
     np.testing.assert_array_equal(points, np.asarray(sims.goal))
     assert len(np.unique(np.asarray(sims.goal_id))) > 10  # not one index for every episode
-    state = jax.vmap(env_walls.reset)(jax.random.split(jax.random.PRNGKey(2), 64))
+    state = reset(jax.random.split(jax.random.PRNGKey(2), 256))
     step = jax.jit(jax.vmap(env_walls.step))
-    for _ in range(40):  # random actions: many collisions, so many auto-resets
-        state = step(state, jnp.asarray(np.random.default_rng(_).uniform(-1, 1, (64, 2)), jnp.float32))
+    for k in range(40):  # random actions: many collisions, so many auto-resets
+        state = step(state, jnp.asarray(np.random.default_rng(k).uniform(-1, 1, (256, 2)), jnp.float32))
     sim = state.pipeline_state
     points = np.asarray(env_walls.goal_points)[np.asarray(sim.scene_id), np.asarray(sim.goal_id)]
     np.testing.assert_array_equal(points, np.asarray(sim.goal))

@@ -95,15 +95,16 @@ def walls():
 def test_features_are_the_path_and_the_drawn_fidelity_of_the_new_state(walls):
     assert walls.privileged_size == 9 == privileged_size(walls)
     assert walls.observation_size == envs.make("a").observation_size  # the actor's view unchanged
-    state = jax.vmap(walls.reset)(jax.random.split(jax.random.PRNGKey(0), 32))
+    state = jax.jit(jax.vmap(walls.reset))(jax.random.split(jax.random.PRNGKey(0), 32))
     step = jax.jit(jax.vmap(walls.step))
+    path = jax.jit(jax.vmap(lambda sim: walls._geodesic(sim, sim.pose)))
     rng = np.random.default_rng(0)
     resets = 0
     for _ in range(30):
         state = step(state, jnp.asarray(rng.uniform(-1, 1, (32, 2)), jnp.float32))
         resets += int(np.sum(np.asarray(state.done)))
         sim, got = state.pipeline_state, np.asarray(state.info["privileged"])
-        d, heading = jax.vmap(walls._geodesic)(sim, sim.pose)  # of the state that obs is of
+        d, heading = path(sim)  # of the state that obs is of
         np.testing.assert_allclose(got[:, 0], np.clip(np.asarray(d) / walls.diagonal, 0, 2), atol=1e-6)
         np.testing.assert_allclose(got[:, 1:3], np.stack([np.cos(heading), np.sin(heading)], 1),
                                    atol=1e-6)
