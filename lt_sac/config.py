@@ -294,14 +294,18 @@ FAST = dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=1
             chunk_iterations=500)
 """[M] see README "Presets": the quickest configuration found to 0.9 success on (a)."""
 
+RECIPE = dict(FAST, n_step=3)
+"""[M] the learner of the ``recipe`` and ``geodesic`` presets."""
+RECIPE_ENV = {"heading_offset": math.pi, "reward": "potential", "collision_reward": -10.0}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": FAST,
     # [M] see README "Recipe" (experiments/recipe.py): fast's networks, envs, update-to-data
     # ratio and schedule, with 3-step returns (and the reward of PRESET_ENV["recipe"]).
-    "recipe": dict(FAST, n_step=3),
+    "recipe": RECIPE,
     # [M] see README "Presets": the recipe's learner, trained on the geodesic potential with the
     # path given to the critics (experiments/recipe.py, best-geodesic-critic).
-    "geodesic": dict(FAST, n_step=3),
+    "geodesic": RECIPE,
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
                   updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
@@ -313,12 +317,12 @@ PRESET_ENV: dict[str, dict[str, Any]] = {
     "fast": {"heading_offset": math.pi},
     # [M] the heading correction, progress as a potential (envs.reward) and collision -10
     # (experiments.best: every failure on (c) and (f) is a collision); with 3-step returns.
-    "recipe": {"heading_offset": math.pi, "reward": "potential", "collision_reward": -10.0},
+    "recipe": RECIPE_ENV,
     # [M] the recipe's, with the shortest-path potential (envs.geodesic; a goal point per episode
     # pair, so goals are drawn as without it) and its length and direction seen by the critics
     # only (envs.privileged): the policy's inputs are the recipe's.
-    "geodesic": {"heading_offset": math.pi, "reward": "geodesic", "collision_reward": -10.0,
-                 "goals_per_scene": 1024, "privileged": ("geodesic",)},
+    "geodesic": {**RECIPE_ENV, "reward": "geodesic", "goals_per_scene": 1024,
+                 "privileged": ("geodesic",)},
     # [P] the reward exactly as written.
     "paper": {},
 }

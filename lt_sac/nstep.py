@@ -21,7 +21,8 @@ The batch is ``obs``, ``action`` of step 0, ``reward = sum_{k<L} gamma^k r_k``, 
 step ``L - 1``, ``terminated``, ``truncated`` and ``steps = L``, the power of the bootstrap's
 discount (``lt_sac.sac.sac_update``: ``y = reward + gamma^steps (1 - terminated) V(next_obs)``).
 Privileged features (``state``, ``next_state``), when the buffer has them, go with the window's
-``obs`` and ``next_obs``. The soft value of the intermediate states is not added (as in FastTD3 and n-step SAC variants):
+``obs`` and ``next_obs``. The soft value of the intermediate states is not added (as in FastTD3
+and n-step SAC variants):
 the return is that of the behaviour policy for ``L`` steps.
 """
 from __future__ import annotations
