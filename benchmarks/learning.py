@@ -34,6 +34,8 @@ the transfer runs' FT-SAC needs ``recipe``: its critics are its source's):
   run: the same per seed (wall-clock of the shared run), and when all 8 had reached 0.9.
 - (c) and (f), seeds 0-4 vmapped in one compile, a ``--budget-cf`` (120 s) run each: per seed the
   time to 0.9 and 0.95 and the success pooled over the evaluations of the run's last minute.
+- (c) and (f), seeds 0-4 one at a time (``cf_seeds``), a ``--budget-cf`` run each: the same
+  readings, each seed with the whole CPU, as one ``python -m lt_sac.train`` run has it.
 - (a), ``paper`` preset (256 x 2, lr 1e-4, one env, reward as written), seed 0: best eval success
   within ``--budget-paper`` (300 s); its chunks are 5,000 iterations (``--paper-chunk``).
 - transfer, for comparison: FT-SAC, the best transfer method on (c) and (f) with the recipe
@@ -47,14 +49,15 @@ Targets (issue 13; ``TARGETS``), checked on the full budgets and printed with th
 figure: (a) every seed at 0.9 within 12 s of wall-clock including the cold compile, and no
 evaluation below 0.9 after the first minute of a 5-minute run; (c) and (f) every one of the 5
 seeds at 0.95 within 60 s including compile, and pooled >= 0.97 over the last minute of the 120 s
-run. Vmapped seeds share the CPU, so the (c) / (f) wall-clock is that of all 5 together.
+run. Vmapped seeds share the CPU, so the (c) / (f) wall-clock of ``cf`` is that of all 5 together;
+``cf_seeds`` gives each seed the machine alone.
 
 A chunk that starts before the budget runs to its end, so runs end up to one chunk (plus its
 evaluation) after the budget; every run does at least one chunk, even when compiling took the
 whole budget. The machine's 1-min load average and the process's CPU share
 (CPU-seconds per wall second) are recorded per run: other work on the CPUs slows every figure.
 
-    /work/venv/bin/python benchmarks/learning.py            # full: ~35 min on 2 cores
+    /work/venv/bin/python benchmarks/learning.py            # full: ~60 min on 2 cores
     /work/venv/bin/python benchmarks/learning.py --quick    # tiny budgets, ~5 min (compiles dominate)
     /work/venv/bin/python benchmarks/learning.py --runs a_seeds,cf --budget-a 120 --preset fast
 
@@ -64,6 +67,7 @@ Output: a table and the targets on stdout, JSON at ``benchmarks/results/learning
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -85,7 +89,7 @@ DEFAULT_OUT = ROOT / "benchmarks" / "results" / "learning.json"
 THRESHOLD = 0.9
 HIGH = 0.95
 MINUTE = 60.0
-RUN_GROUPS = ("a_seeds", "a_vmap", "cf", "paper", "transfer")
+RUN_GROUPS = ("a_seeds", "a_vmap", "cf", "cf_seeds", "paper", "transfer")
 FULL = dict(budget_a=360.0, budget_cf=120.0, budget_paper=300.0, seeds=3, vmap_seeds=8,
             cf_seeds=5, eval_trials=100, paper_chunk=None, fast_chunk=None, source_episodes=1500)
 QUICK = dict(budget_a=25.0, budget_cf=15.0, budget_paper=30.0, seeds=1, vmap_seeds=2,
@@ -254,9 +258,10 @@ def targets(result: dict) -> list:
           TARGETS["a_wall_s_to_090"], False)
     check("(a) min eval after the first minute", a_runs, lambda p: p["min_after_first_minute"],
           TARGETS["a_min_after_first_minute"], True)
-    for group, arena in (("cf", "c"), ("cf", "f"), ("transfer", "c"), ("transfer", "f")):
+    hows = {"cf": "", "cf_seeds": ", one seed at a time",
+            "transfer": f", {TRANSFER['algo']} from its source"}
+    for (group, how), arena in itertools.product(hows.items(), ("c", "f")):
         runs = [r for r in ok if r["spec"]["group"] == group and r["spec"]["scenario"] == arena]
-        how = f", {TRANSFER['algo']} from its source" if group == "transfer" else ""
         check(f"({arena}) s to 0.95, compile included{how}", runs, lambda p: p["wall_s_to_high"],
               TARGETS["cf_wall_s_to_095"], False)
         check(f"({arena}) pooled, last minute{how}", runs, lambda p: p["pooled_last_minute"],
@@ -282,6 +287,12 @@ def plan(args) -> list:
             specs.append(dict(base, name=f"{sc}-{args.preset}-vmap{args.cf_seeds}", group="cf",
                               scenario=sc, preset=args.preset, seed=0, vmap_seeds=args.cf_seeds,
                               budget_s=args.budget_cf, chunk_iterations=args.fast_chunk))
+    if "cf_seeds" in args.runs:
+        for sc in ("c", "f"):
+            for s in range(args.cf_seeds):
+                specs.append(dict(base, name=f"{sc}-{args.preset}-seed{s}", group="cf_seeds",
+                                  scenario=sc, preset=args.preset, seed=s, vmap_seeds=0,
+                                  budget_s=args.budget_cf, chunk_iterations=args.fast_chunk))
     if "paper" in args.runs:
         specs.append(dict(base, name="a-paper-seed0", group="paper", scenario="a", preset="paper",
                           seed=0, vmap_seeds=0, budget_s=args.budget_paper,

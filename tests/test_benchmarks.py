@@ -186,12 +186,22 @@ def test_learning_plans_a_transfer_run_per_target_with_its_source():
     assert all(s["budget_s"] == args.budget_cf for s in specs)
 
 
+def test_learning_plans_cf_seeds_one_process_each():
+    args = learning.parse_args(["--runs", "cf_seeds", "--cf-seeds", "2", "--budget-cf", "30"])
+    specs = learning.plan(args)
+    assert [(s["scenario"], s["seed"], s["vmap_seeds"], s["group"]) for s in specs] == \
+        [("c", 0, 0, "cf_seeds"), ("c", 1, 0, "cf_seeds"), ("f", 0, 0, "cf_seeds"),
+         ("f", 1, 0, "cf_seeds")]
+    assert len({s["name"] for s in specs}) == 4 and all(s["budget_s"] == 30 for s in specs)
+
+
 def test_learning_targets_read_transfer_runs_apart_from_the_scratch_runs():
     def run(group, scenario, seeds):
         return dict(spec=dict(group=group, scenario=scenario, name=f"{scenario}-{group}"),
                     summary=dict(per_seed=[_seed_reading(*s) for s in seeds]))
     result = dict(runs=[run("cf", "c", [(50.0, 0.98), (70.0, 0.99)]),
                         run("transfer", "c", [(20.0, 0.97), (30.0, 0.975)]),
+                        run("cf_seeds", "c", [(40.0, 0.97), (55.0, 0.98)]),
                         run("transfer", "f", [(None, 0.90), (40.0, 0.99)])])
     by_name = {t["target"]: t for t in learning.targets(result)}
     scratch = by_name["(c) s to 0.95, compile included"]
@@ -201,6 +211,9 @@ def test_learning_targets_read_transfer_runs_apart_from_the_scratch_runs():
     assert by_name["(c) pooled, last minute, ft-sac from its source"]["worst_seed"] == 0.97
     never = by_name["(f) s to 0.95, compile included, ft-sac from its source"]
     assert (never["worst_seed"], never["met"]) == (None, False)
+    alone = by_name["(c) pooled, last minute, one seed at a time"]
+    assert (alone["worst_seed"], alone["met"], alone["seeds"]) == (0.97, True, 2)
+    assert by_name["(c) s to 0.95, compile included, one seed at a time"]["met"]
     assert "(f) s to 0.95, compile included" not in by_name  # no scratch run on (f)
 
 
