@@ -54,6 +54,10 @@ class EnvConfig:
     eps_p_unit: str = "step"
     """[O] 'step' (eps_p in metres per step, the paper's text) or 'second' (m/s)."""
     stagnation_steps: int = 4  # [P] Table 1, N
+    proximity_reward: float = 0.0
+    """[O] reward per step at contact with the nearest obstacle (mover or wall), rising linearly to
+    0 at ``proximity_margin`` of clearance; 0 (off) or negative (envs.reward)."""
+    proximity_margin: float = 0.3  # [O] m
     n_beams: int = 360  # [T] LDS-01
     fov: float = 2 * math.pi  # [T] LDS-01, radians
     range_min: float = 0.12  # [T] LDS-01, m
@@ -128,7 +132,7 @@ class EnvConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)} must be >= 1")
         for name in ("dt", "time_limit", "goal_radius", "range_max", "robot_radius", "v_max",
-                     "w_max", "fov"):
+                     "w_max", "fov", "proximity_margin"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
         for name in ("lidar_noise", "motor_noise", "latency", "action_history", "range_min", "start_clearance",
@@ -136,6 +140,8 @@ class EnvConfig:
                      "random_movers"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be >= 0")
+        if self.proximity_reward > 0:
+            raise ValueError(f"proximity_reward = {self.proximity_reward} must be <= 0 (a penalty)")
         if not 0 <= self.dropout <= 1:
             raise ValueError(f"dropout = {self.dropout} must be in [0, 1]")
         if int(self.latency) != self.latency:
@@ -204,7 +210,8 @@ class EnvConfig:
             stuck=self.stuck_reward, heading_weight=self.heading_weight,
             heading_offset=self.heading_offset, no_progress=self.no_progress_reward,
             eps_p=self.eps_p, eps_a=self.eps_a, eps_p_unit=self.eps_p_unit,
-            stagnation_steps=self.stagnation_steps)
+            stagnation_steps=self.stagnation_steps, proximity=self.proximity_reward,
+            proximity_margin=self.proximity_margin)
 
 
 GEODESIC_GOALS = 32

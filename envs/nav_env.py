@@ -34,7 +34,8 @@ PHASE_TABLE = 256
 METRIC_KEYS = tuple(f"reward_{t}" for t in reward.TERMS) + (
     "distance", "stagnation_count", "step_length", "clearance", "angular_velocity")
 """Per-step ``metrics``: reward terms, distance to goal (m), IBRM counter, the step's displacement
-(m), the clearance between robot disc and nearest obstacle or wall (m), the executed w (rad/s)."""
+(m), the clearance between robot disc and nearest obstacle or wall (m), the executed w (rad/s);
+an env with the proximity term has ``reward_proximity`` too (``NavEnv.metric_keys``)."""
 
 
 class SimState(NamedTuple):
@@ -134,6 +135,12 @@ class NavEnv(Env):
         return privileged.size(self.config.privileged, self.slots.movers)
 
     @property
+    def metric_keys(self) -> tuple[str, ...]:
+        """The keys of this env's per-step ``metrics``: ``METRIC_KEYS``, and ``reward_proximity``
+        when that term is on."""
+        return METRIC_KEYS + (("reward_proximity",) if self.reward_params.proximity else ())
+
+    @property
     def backend(self) -> str:
         return "jax"
 
@@ -149,7 +156,7 @@ class NavEnv(Env):
         sim, obs = self._observe(sim, centres, jnp.ones((), bool), None)
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=sim, obs=obs, reward=zero, done=zero,
-                     metrics={k: zero for k in METRIC_KEYS},
+                     metrics={k: zero for k in self.metric_keys},
                      info={**self._info(zero, zero, 0, zero, 0, sim.scene_id),
                            **self._privileged(sim)})
 
@@ -179,6 +186,7 @@ class NavEnv(Env):
                                    cfg.range_max)
             collided = jnp.min(self._noisy(k_noise, scan, sim.fidelity)) < cfg.collision_range
         by_mover = collided & (d_mover < d_static)
+        clearance = jnp.minimum(d_static, d_mover) - cfg.robot_radius
 
         distance = jnp.linalg.norm(sim.goal - pose[:2])
         reached = distance < cfg.goal_radius
@@ -196,7 +204,7 @@ class NavEnv(Env):
             stuck_count = jnp.zeros((), jnp.int32)
         stuck = stuck_count >= self.reward_params.stagnation_steps
         terms = reward.reward_terms(self.reward_params, d_prev, d_now, path_heading, reached,
-                                    collided, stuck)
+                                    collided, stuck, clearance)
         rew = sum(terms.values())
         terminated = collided | reached | stuck
         truncated = (step >= cfg.max_steps) & ~terminated
@@ -218,7 +226,7 @@ class NavEnv(Env):
         metrics = {f"reward_{k}": v for k, v in terms.items()}
         metrics.update(distance=distance.astype(f32), stagnation_count=stuck_count.astype(f32),
                        step_length=jnp.linalg.norm(pose[:2] - sim.pose[:2]).astype(f32),
-                       clearance=(jnp.minimum(d_static, d_mover) - cfg.robot_radius).astype(f32),
+                       clearance=clearance.astype(f32),
                        angular_velocity=vel[1].astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
                           stepped.episode_return.astype(f32), step, sim.scene_id)

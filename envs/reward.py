@@ -24,6 +24,12 @@ potential-based shaping of Phi = -distance, which cannot change the optimal poli
 ``envs.geodesic``) and the heading measured from the direction of that path instead of the
 straight line to the goal: a detour round a wall to its gap is then progress, not a loss. The
 distance is the env's to give (``reward_terms`` takes distances and a heading, whichever they are).
+
+``proximity`` (every mode, off by default: weight 0) adds ``w_p max(0, 1 - c / margin)`` per step,
+with ``c`` the clearance between the robot's disc and the nearest obstacle, mover or wall (m): a
+penalty that grows linearly from 0 at ``margin`` to ``w_p`` at contact, the obstacle-proximity term
+of many LiDAR-navigation rewards (e.g. Long et al., ICRA 2018). The movers ignore the robot, so the
+berth it keeps is what avoids them.
 """
 from __future__ import annotations
 
@@ -33,6 +39,7 @@ import jax.numpy as jnp
 
 MODES = ("plain", "ibrm", "potential", "geodesic")
 TERMS = ("progress", "heading", "goal", "collision", "stagnation")
+"""The terms of every reward; ``proximity`` joins them when its weight is not 0."""
 
 
 class RewardParams(NamedTuple):
@@ -49,6 +56,8 @@ class RewardParams(NamedTuple):
     eps_a: float = 0.1
     eps_p_unit: str = "step"
     stagnation_steps: int = 4
+    proximity: float = 0.0
+    proximity_margin: float = 0.3
 
 
 def invalid_step(displacement: jnp.ndarray, vel: jnp.ndarray, params: RewardParams,
@@ -64,8 +73,20 @@ def stagnation_counter(counter: jnp.ndarray, invalid: jnp.ndarray) -> jnp.ndarra
 
 
 def reward_terms(params: RewardParams, d_prev, d_now, heading, reached, collided,
-                 stuck) -> dict[str, jnp.ndarray]:
-    """Each term of this step's reward (their sum is the reward), keyed by ``TERMS``."""
+                 stuck, clearance=jnp.inf) -> dict[str, jnp.ndarray]:
+    """Each term of this step's reward (their sum is the reward), keyed by ``TERMS`` and, when its
+    weight is not 0, ``proximity``; ``clearance`` (m) is the robot's to the nearest obstacle after
+    the step (only the proximity term reads it)."""
+    terms = _task_terms(params, d_prev, d_now, heading, reached, collided, stuck)
+    if params.proximity:
+        near = jnp.clip(1.0 - jnp.asarray(clearance) / params.proximity_margin, 0.0, 1.0)
+        terms["proximity"] = (params.proximity * near).astype(jnp.float32)
+    return terms
+
+
+def _task_terms(params: RewardParams, d_prev, d_now, heading, reached, collided,
+                stuck) -> dict[str, jnp.ndarray]:
+    """The terms of ``params.mode`` (all but proximity)."""
     f32 = jnp.float32
     if params.mode in ("potential", "geodesic"):
         return {"progress": (d_prev - d_now).astype(f32),

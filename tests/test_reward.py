@@ -204,3 +204,43 @@ def test_ibrm_is_plain_plus_stagnation_on_a_moving_step(env_a, env_a_ibrm):
 def test_bad_reward_options_raise_value_error(options, pattern):
     with pytest.raises(ValueError, match=pattern):
         envs.make("a", episode_pairs=4, **options)
+
+
+# ------------------------------------------------------------------------------ proximity
+@pytest.mark.parametrize("mode", ["plain", "potential"])
+def test_proximity_term_rises_linearly_from_the_margin_to_contact(mode):
+    p = RewardParams(mode=mode, proximity=-0.4, proximity_margin=0.3)
+    clearances = jnp.array([0.0, 0.15, 0.3, 1.0, -0.01])
+    out = reward_terms(p, jnp.float32(2.0), jnp.float32(1.99), jnp.float32(0.5), jnp.bool_(F),
+                       jnp.bool_(F), jnp.bool_(F), clearances)
+    np.testing.assert_allclose(out["proximity"], [-0.4, -0.2, 0.0, 0.0, -0.4], atol=1e-6)
+    without = terms(RewardParams(mode=mode), d_prev=2.0, d_now=1.99, heading=0.5)
+    assert "proximity" not in without  # off: no term, no metric
+    assert {k: float(v) for k, v in out.items() if k != "proximity"} == pytest.approx(without)
+
+
+def test_proximity_in_the_env_reads_the_reported_clearance():
+    env = envs.make("f", reward="potential", proximity_reward=-0.5, proximity_margin=0.4,
+                    episode_pairs=8)
+    assert "reward_proximity" in env.metric_keys and "reward_proximity" not in envs.METRIC_KEYS
+    step = jax.jit(jax.vmap(env.step))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), 256))
+    near = []
+    for t in range(40):
+        state = step(state, jnp.tile(jnp.array([0.5, 0.3]), (256, 1)))
+        m = state.metrics
+        expected = -0.5 * np.clip(1 - np.asarray(m["clearance"]) / 0.4, 0, 1)
+        np.testing.assert_allclose(m["reward_proximity"], expected, atol=1e-6)
+        parts = sum(np.asarray(m[k]) for k in env.metric_keys if k.startswith("reward_"))
+        np.testing.assert_allclose(state.reward, parts, atol=1e-5)
+        near.append(np.asarray(m["reward_proximity"]) < 0)
+    assert np.mean(near) > 0.01  # the term did fire
+
+
+@pytest.mark.parametrize("options, needle", [
+    (dict(proximity_reward=0.1), "proximity_reward = 0.1 must be <= 0"),
+    (dict(proximity_margin=0.0), "proximity_margin = 0.0 must be > 0"),
+])
+def test_bad_proximity_options_are_named(options, needle):
+    with pytest.raises(ValueError, match=needle):
+        envs.make("a", **options)
