@@ -362,6 +362,9 @@ def _positive(text: str) -> int:
 
 
 REWARD_READINGS = ("corrected", "paper")
+PROXIMITY = (("proximity_reward", -0.2), ("proximity_margin", 0.3))
+"""A penalty per step near any obstacle: -0.2 at contact, 0 from 0.3 m of clearance on
+(``envs.reward``), so that the policy keeps its distance from movers it cannot predict."""
 PAPER_REWARD = (("heading_offset", 0.0),)
 """Env options of the paper's reward as written (Eq. 13-16: heading term 0.1 (pi - |heading|));
 a cell that sets ``heading_offset`` itself (the reward study) keeps its own."""

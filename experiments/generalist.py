@@ -35,7 +35,15 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   potential: on mixed, DR, last action, the path (the geodesic distance and direction) and this
   episode's drawn fidelity, each alone and both; on mixed without DR, the path, also for 500 k
   steps and for 1 M steps with the learning rate decayed to 10% (``LONG``); on walls only, the
-  path, and with DR and the last action, the path and the fidelity.
+  path, and with DR and the last action, the path and the fidelity;
+- wheel coupling at full strength in every training episode (the Burger's wheel-speed limit,
+  drawn as ``randomize`` (coupling, 1, 1), so that each test's own randomisation replaces it), on
+  mixed with the path critics, 500 k steps: at full strength in the tests, coupling alone turned
+  the 500 k policy's (c) success from 0.92 to 0.51, mostly timeouts (it turns while it drives, and
+  coupling then takes its speed);
+- the proximity penalty that lifted (c) in ``experiments.recipe`` (``experiments.common.PROXIMITY``:
+  -0.2 per step at contact with any obstacle, 0 from 0.3 m of clearance on) on the same 500 k
+  cell; its tests keep it (a reward term changes no success).
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -54,8 +62,8 @@ import numpy as np
 
 from envs.scenarios import NAMES as ARENAS
 from envs.worlds import NAMES as FAMILIES
-from experiments.common import PAPER_REWARD, QUICK, Budget, Cell, parser, setup, train_cells, \
-    write_table, write_timing
+from experiments.common import PAPER_REWARD, PROXIMITY, QUICK, Budget, Cell, parser, setup, \
+    train_cells, write_table, write_timing
 from lt_sac.checkpoint import write_atomic
 from lt_sac.pool_evaluation import evaluate_pool
 from lt_sac.runfolder import SUMMARY, read_config
@@ -95,6 +103,7 @@ def cells(quick: bool = False) -> list[Cell]:
     walls = (("worlds", "walls"),)
     many = (("random_layouts", 200),)
     goals = (("goals_per_scene", 32),)  # the geodesic reward's goals, with the potential reward
+    coupled = (("randomize", (("coupling", 1.0, 1.0),)),)  # the Burger's wheel limit, every episode
     grid = [Cell("generalist-open", "random", "sac", env=(("worlds", "open"),), label="open"),
             Cell("generalist-mixed", "random", "sac", env=mixed, label="mixed"),
             Cell("generalist-mixed-curriculum", "random", "sac", env=mixed, config=learn,
@@ -155,7 +164,15 @@ def cells(quick: bool = False) -> list[Cell]:
                  label="mixed, geodesic, critics see path, 500 k steps"),
             Cell("generalist-mixed-critic-path-long", "random", "sac",
                  env=mixed + geo + (("privileged", ("geodesic",)),), config=LONG,
-                 label="mixed, geodesic, critics see path, 1 M steps, lr decay")]
+                 label="mixed, geodesic, critics see path, 1 M steps, lr decay"),
+            Cell("generalist-mixed-critic-path-coupled-500k", "random", "sac",
+                 env=mixed + geo + (("privileged", ("geodesic",)),) + coupled,
+                 config=(("total_steps", 2 * STEPS),),
+                 label="mixed, geodesic, critics see path, wheel coupling, 500 k steps"),
+            Cell("generalist-mixed-critic-path-proximity-500k", "random", "sac",
+                 env=mixed + geo + (("privileged", ("geodesic",)),) + PROXIMITY,
+                 config=(("total_steps", 2 * STEPS),),
+                 label="mixed, geodesic, critics see path, proximity penalty, 500 k steps")]
     return [grid[1], grid[5]] if quick else grid
 
 

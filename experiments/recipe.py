@@ -17,7 +17,10 @@ after every chunk:
   history of 3 (the movers of (f) have a velocity that one scan cannot show), the geodesic
   potential (``GEODESIC``; it helped the generalist, experiments/generalist.py), and the same with
   the path's length and direction given to the critics alone (``envs.privileged``: the reward is
-  then a function of what the critics see), and on (f) the movers' positions and velocities too.
+  then a function of what the critics see), and on (f) the movers' positions and velocities too,
+  or the last 2 scans in the policy's input (their difference shows the movers' motion); and a
+  penalty for coming near any obstacle (``experiments.common.PROXIMITY``; on (f) also a stronger,
+  wider one, ``PROXIMITY_WIDE``).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -30,7 +33,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 46 cells, ~2 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 51 cells, ~2 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
@@ -45,8 +48,8 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from experiments.common import (FULL, Budget, Cell, cell, evaluate_rows, parser, setup,
-                                train_cells, write_table, write_timing)
+from experiments.common import (FULL, PROXIMITY, Budget, Cell, cell, evaluate_rows, parser,
+                                setup, train_cells, write_table, write_timing)
 from lt_sac.runfolder import SUMMARY, is_finished, read_json, read_metrics
 from lt_sac.scoring import mean_ci95
 
@@ -65,6 +68,8 @@ SCHEDULE = (("gamma", 0.995), ("lr_end", 0.05))
 GEODESIC = (("reward", "geodesic"), ("goals_per_scene", 1024))
 """The shortest-path potential (``envs.geodesic``) with a goal point per pair, so that its goals,
 and its evaluations' goals, are drawn as the other cells' are (1024 per arena)."""
+PROXIMITY_WIDE = (("proximity_reward", -0.5), ("proximity_margin", 0.5))
+"""The same, stronger and from further away (a mover at 0.2 m/s closes 0.5 m in 2.5 s)."""
 RECIPE = (("n_step", 3),)
 """The winning combination's learner options (with ``REWARD``'s env options): the ``recipe``
 preset of ``lt_sac.config``."""
@@ -91,8 +96,21 @@ VARIANTS = {
     "best-geodesic-critic-movers": ("best + geodesic potential, critics see the path and movers",
                                     RECIPE, REWARD + GEODESIC
                                     + (("privileged", ("geodesic", "movers")),)),
+    "best-geodesic-critic-history2": ("best + geodesic potential, critics see the path, the last "
+                                      "2 scans", RECIPE, REWARD + GEODESIC + (("history", 2),)
+                                      + (("privileged", ("geodesic",)),)),
+    "best-geodesic-critic-proximity": ("best + geodesic potential, critics see the path, "
+                                       "proximity penalty", RECIPE,
+                                       REWARD + GEODESIC + (("privileged", ("geodesic",)),)
+                                       + PROXIMITY),
+    "best-geodesic-critic-proximity-wide": ("best + geodesic potential, critics see the path, "
+                                            "proximity penalty -0.5 within 0.5 m", RECIPE,
+                                            REWARD + GEODESIC + (("privileged", ("geodesic",)),)
+                                            + PROXIMITY_WIDE),
 }
-ARENAS_OF = {"best-geodesic-critic-movers": ("f",)}
+ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
+             "best-geodesic-critic-proximity": ("c", "f", "a"),
+             "best-geodesic-critic-proximity-wide": ("f",)}
 """Variants measured on some of ``ARENAS`` only (the movers' features on the arena with movers)."""
 QUICK_VARIANTS = ("fast", "delay2", "best")
 """The quick budget (CI) checks that the table is produced, on (a) with three variants."""

@@ -14,12 +14,14 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
+from envs import fidelity
 from envs.config import EnvConfig
-from experiments import generalist
+from experiments import generalist, scripted
 from experiments.common import QUICK, cell, config_of, parser, setup, train_command, write_timing
 from lt_sac import train as train_cli
 
 ROOT = Path(__file__).resolve().parents[1]
+COUPLING = fidelity.NAMES.index("coupling")
 
 ENTRY_POINTS = [  # module, files it must write, rows of its table
     ("pretrain", ["pretrain.md", "pretrain.csv", "pretrain_curves_a.png"], 2),
@@ -188,3 +190,21 @@ def test_geodesic_cells_are_tested_on_the_goals_of_every_other_cell():
             # what the critics alone saw of the fidelity, they still see (the policy never does)
             assert ("fidelity" in tested.privileged) == ("fidelity" in trained.privileged)
     assert generalist.unshaped(generalist.cells()[1]) == ()  # an unshaped cell: its own options
+
+
+def test_a_cell_trained_with_wheel_coupling_meets_each_tests_own_randomisation():
+    coupled = [c for c in generalist.cells() if "randomize" in dict(c.env)
+               and fidelity.spec_of(EnvConfig(**dict(c.env))).ranges[COUPLING] == (1.0, 1.0)]
+    assert coupled
+    for c in coupled:
+        for name, scenario, env, _ in generalist.tests(generalist.FULL, False, generalist.unshaped(c)):
+            tested = fidelity.spec_of(EnvConfig(scenario=scenario, **dict(tuple(c.env) + tuple(env))))
+            drawn = dict((n, (lo, hi)) for n, lo, hi in dict(env)["randomize"])
+            assert tested.ranges[COUPLING] == drawn.get("coupling", (0.0, 0.0)), name
+
+
+def test_a_robot_standing_still_is_hit_only_by_movers():
+    f = scripted.scripted_success("f", 200, act=scripted.stand_still, seconds=scripted.STILL_S)
+    a = scripted.scripted_success("a", 50, act=scripted.stand_still, seconds=scripted.STILL_S)
+    assert f["collision_moving"] > 0.05 and f["collision_static"] == 0 and f["success"] == 0
+    assert a["collision_moving"] == a["collision_static"] == a["success"] == 0  # (a): no movers
