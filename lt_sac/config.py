@@ -295,8 +295,10 @@ FAST = dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=1
 """[M] see README "Presets": the quickest configuration found to 0.9 success on (a)."""
 
 RECIPE = dict(FAST, n_step=3)
-"""[M] the learner of the ``recipe`` and ``geodesic`` presets."""
+"""[M] the learner of the ``recipe``, ``geodesic`` and ``proximity`` presets."""
 RECIPE_ENV = {"heading_offset": math.pi, "reward": "potential", "collision_reward": -10.0}
+GEODESIC_ENV = {**RECIPE_ENV, "reward": "geodesic", "goals_per_scene": 1024,
+                "privileged": ("geodesic",)}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": FAST,
@@ -306,6 +308,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # [M] see README "Presets": the recipe's learner, trained on the geodesic potential with the
     # path given to the critics (experiments/recipe.py, best-geodesic-critic).
     "geodesic": RECIPE,
+    # [M] see README "Presets": geodesic with a proximity penalty (experiments/recipe.py,
+    # best-geodesic-critic-proximity).
+    "proximity": RECIPE,
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
                   updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
@@ -321,8 +326,10 @@ PRESET_ENV: dict[str, dict[str, Any]] = {
     # [M] the recipe's, with the shortest-path potential (envs.geodesic; a goal point per episode
     # pair, so goals are drawn as without it) and its length and direction seen by the critics
     # only (envs.privileged): the policy's inputs are the recipe's.
-    "geodesic": {**RECIPE_ENV, "reward": "geodesic", "goals_per_scene": 1024,
-                 "privileged": ("geodesic",)},
+    "geodesic": GEODESIC_ENV,
+    # [M] geodesic's, with a penalty per step near any obstacle (envs.reward: -0.2 at contact, 0
+    # from 0.3 m of clearance on).
+    "proximity": {**GEODESIC_ENV, "proximity_reward": -0.2, "proximity_margin": 0.3},
     # [P] the reward exactly as written.
     "paper": {},
 }

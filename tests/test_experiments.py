@@ -203,6 +203,7 @@ def test_a_cell_trained_with_wheel_coupling_meets_each_tests_own_randomisation()
             assert tested.ranges[COUPLING] == drawn.get("coupling", (0.0, 0.0)), name
 
 
+@pytest.mark.slow
 def test_a_robot_standing_still_is_hit_only_by_movers():
     f = scripted.scripted_success("f", 200, act=scripted.stand_still, seconds=scripted.STILL_S)
     a = scripted.scripted_success("a", 50, act=scripted.stand_still, seconds=scripted.STILL_S)

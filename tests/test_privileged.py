@@ -170,10 +170,19 @@ def test_privileged_critics_need_critics_of_their_own():
         make_trainer(config, HiddenContext(True), actor_only._replace(init_params=lambda p: p))
 
 
-def test_presets_with_privileged_critics_refuse_the_source_critics_of_ft_and_f_sac():
+@pytest.mark.parametrize("preset", ["geodesic", "proximity"])
+def test_presets_with_privileged_critics_refuse_the_source_critics_of_ft_and_f_sac(preset):
     for algo in ("ft-sac", "f-sac"):
         with pytest.raises(ValueError, match="needs critics of their own.*use preset 'recipe'"):
-            make_config("geodesic", algo=algo, pretrained="src")
-        cleared = make_config("geodesic", algo=algo, pretrained="src", env=(("privileged", ()),))
+            make_config(preset, algo=algo, pretrained="src")
+        cleared = make_config(preset, algo=algo, pretrained="src", env=(("privileged", ()),))
         assert cleared.env_options()["privileged"] == ()
-    assert make_config("geodesic", algo="t-sac", pretrained="src").env_options()["privileged"] == ("geodesic",)
+    assert make_config(preset, algo="t-sac", pretrained="src").env_options()["privileged"] == ("geodesic",)
+
+
+def test_the_proximity_preset_is_geodesic_with_the_penalty():
+    geodesic, proximity = (make_config(p).env_options() for p in ("geodesic", "proximity"))
+    assert {k: v for k, v in proximity.items() if k not in geodesic or geodesic[k] != v} == \
+        {"proximity_reward": -0.2, "proximity_margin": 0.3}
+    assert make_config("proximity").to_dict() | {"preset": "geodesic", "env": None} == \
+        make_config("geodesic").to_dict() | {"env": None}

@@ -219,6 +219,7 @@ def test_proximity_term_rises_linearly_from_the_margin_to_contact(mode):
     assert {k: float(v) for k, v in out.items() if k != "proximity"} == pytest.approx(without)
 
 
+@pytest.mark.slow
 def test_proximity_in_the_env_reads_the_reported_clearance():
     env = envs.make("f", reward="potential", proximity_reward=-0.5, proximity_margin=0.4,
                     episode_pairs=8)
