@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="a-f, random, or several joined by ',' (default a)")
     p.add_argument("--algo", choices=ALGOS, help="algorithm (default sac)")
     p.add_argument("--preset", default="proximity", choices=sorted(PRESETS),
-                   help="default geodesic (README, Presets)")
+                   help="default proximity (README, Presets)")
     p.add_argument("--pretrained", metavar="RUN_DIR", help="source run of a transfer algorithm")
     p.add_argument("--num-envs", type=int, help="envs stepped together")
     p.add_argument("--steps", type=int, help="total env steps over all envs")
