@@ -11,7 +11,8 @@ distance / arena diagonal, v / v_max and w / w_max:
 - the robot never leaves the arena by more than one step, and goals keep ``start_clearance`` from
   the walls, so distance / diagonal is in [0, 1];
 - v is clipped to [0, v_max]; w = a w_max with a in [-1, 1], unless motor noise scales it or
-  acceleration limits step it (both can leave it a little past w_max): then w is unbounded.
+  acceleration limits step it (both can leave it a little past w_max): then w is unbounded;
+- the diagnostic ``oracle_inputs`` after them are left unbounded.
 """
 from __future__ import annotations
 
@@ -31,9 +32,10 @@ def observation_bounds(nav: NavEnv) -> tuple[np.ndarray, np.ndarray]:
     spec = nav.fidelity_spec
     w = np.inf if spec.on("motor_noise") or spec.on("accel") else 1.0
     actions = 2 * nav.observer.actions
-    scan = nav.observation_size - TAIL - actions
+    scan = nav.observer.size - TAIL - actions
+    oracle = np.full(nav.observation_size - nav.observer.size, np.inf)
     low = np.concatenate([np.zeros(scan), np.full(actions, -1.0),
-                          [-1.0, 0.0, 0.0, -w]]).astype(np.float32)
+                          [-1.0, 0.0, 0.0, -w], -oracle]).astype(np.float32)
     high = np.concatenate([np.full(scan, 1.0 + ROUNDING), np.ones(actions),
-                           [1.0, 1.0, 1.0, w]]).astype(np.float32)
+                           [1.0, 1.0, 1.0, w], oracle]).astype(np.float32)
     return low, high

@@ -110,6 +110,10 @@ class EnvConfig:
     privileged: tuple = ()
     """[O] features of the state that only the critics see, in ``info["privileged"]``: names of
     envs.privileged (geodesic, fidelity, movers; geodesic needs reward='geodesic'); () for none."""
+    oracle_inputs: tuple = ()
+    """[O] a diagnostic: names of envs.privileged whose features end the policy's observation too
+    (what a policy that saw them would reach; no robot has them, so a run that used them is not
+    exported, lt_sac.export); () for none."""
     slots: Optional[tuple] = None
     """[O] (circles, boxes, movers, segments) padding; None: the least the pool needs. Equal
     slots let differently made envs share one compiled step."""
@@ -159,16 +163,18 @@ class EnvConfig:
             raise ValueError(f"accel_limits = {self.accel_limits} must be two positive numbers or None")
         if self.goals_per_scene is not None and self.goals_per_scene < 1:
             raise ValueError(f"goals_per_scene = {self.goals_per_scene} must be >= 1 or None")
-        if isinstance(self.privileged, str):
-            raise ValueError(f"privileged = {self.privileged!r} must be a list of names, e.g. "
-                             f'["geodesic", "fidelity"]')
-        for name in self.privileged:
-            _choice("privileged", name, privileged.NAMES)
-        if len(set(self.privileged)) != len(self.privileged):
-            raise ValueError(f"privileged = {self.privileged} names a feature twice")
-        if "geodesic" in self.privileged and self.reward != "geodesic":
-            raise ValueError(f"privileged 'geodesic' reads the fields of reward='geodesic', not "
-                             f"reward={self.reward!r}")
+        for option in ("privileged", "oracle_inputs"):
+            names = getattr(self, option)
+            if isinstance(names, str):
+                raise ValueError(f"{option} = {names!r} must be a list of names, e.g. "
+                                 f'["geodesic", "fidelity"]')
+            for name in names:
+                _choice(option, name, privileged.NAMES)
+            if len(set(names)) != len(names):
+                raise ValueError(f"{option} = {names} names a feature twice")
+            if "geodesic" in names and self.reward != "geodesic":
+                raise ValueError(f"{option} 'geodesic' reads the fields of reward='geodesic', not "
+                                 f"reward={self.reward!r}")
         if self.slots is not None and (len(self.slots) != 4 or min(self.slots) < 1):
             raise ValueError(f"slots = {self.slots} must be four positive integers or None")
         self.fidelity_spec()

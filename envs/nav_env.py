@@ -123,7 +123,7 @@ class NavEnv(Env):
     # ----------------------------------------------------------------------------------- brax API
     @property
     def observation_size(self) -> int:
-        return self.observer.size
+        return self.observer.size + privileged.size(self.config.oracle_inputs, self.slots.movers)
 
     @property
     def action_size(self) -> int:
@@ -158,7 +158,7 @@ class NavEnv(Env):
         return State(pipeline_state=sim, obs=obs, reward=zero, done=zero,
                      metrics={k: zero for k in self.metric_keys},
                      info={**self._info(zero, zero, 0, zero, 0, sim.scene_id),
-                           **self._privileged(sim)})
+                           **self._privileged_info(sim)})
 
     def step(self, state: State, action: jax.Array, auto_reset: bool = True) -> State:
         """One control period. ``auto_reset=False`` (a Python bool, static) keeps a finished
@@ -230,7 +230,7 @@ class NavEnv(Env):
                        angular_velocity=vel[1].astype(f32))
         info = self._info(terminated.astype(f32), truncated.astype(f32), outcome,
                           stepped.episode_return.astype(f32), step, sim.scene_id)
-        info.update(self._privileged(next_sim))
+        info.update(self._privileged_info(next_sim))
         # Keep keys that wrappers (brax's EpisodeWrapper, AutoResetWrapper) store in info/metrics.
         return State(pipeline_state=next_sim, obs=obs, reward=rew.astype(f32),
                      done=done.astype(f32), metrics={**state.metrics, **metrics},
@@ -272,12 +272,15 @@ class NavEnv(Env):
         along = jnp.where(jnp.sum(grad ** 2) > 0.25, jnp.arctan2(-grad[1], -grad[0]), straight)
         return d, _wrap_angle(along - pose[2])
 
-    def _privileged(self, sim: SimState) -> dict:
+    def _privileged_info(self, sim: SimState) -> dict:
         """``{"privileged": (P,)}``, the critics' extra features of ``sim`` (``envs.privileged``),
         or {} without ``EnvConfig.privileged``."""
+        names = self.config.privileged
+        return {"privileged": self._privileged(sim, names)} if names else {}
+
+    def _privileged(self, sim: SimState, names: tuple) -> jnp.ndarray:
+        """The features of ``names`` (``envs.privileged``) of ``sim``, concatenated."""
         cfg = self.config
-        if not cfg.privileged:
-            return {}
         movers, t = self.scene(sim).movers, sim.step * cfg.dt
         parts = {"fidelity": lambda: privileged.fidelity_features(sim.fidelity, self.fidelity_spec),
                  "geodesic": lambda: privileged.geodesic_features(*self._geodesic(sim, sim.pose),
@@ -286,7 +289,7 @@ class NavEnv(Env):
                      mover_positions(movers, sim.mover_offset, t),
                      mover_positions(movers, sim.mover_offset, t + cfg.dt), movers.active,
                      sim.pose, cfg.dt, cfg.range_max, cfg.v_max)}
-        return {"privileged": jnp.concatenate([parts[n]() for n in cfg.privileged])}
+        return jnp.concatenate([parts[n]() for n in names])
 
     def _noisy(self, key, scan, fid: fidelity.Fidelity):
         """``scan`` with the episode's noise and dropouts (none for ``key`` None: a reset)."""
@@ -349,6 +352,8 @@ class NavEnv(Env):
         actions = sim.pending[:cfg.action_history] if cfg.action_history else None
         obs = observation.assemble(history, heading, sim.distance, sim.vel, self.diagonal,
                                    cfg.v_max, cfg.w_max, actions)
+        if cfg.oracle_inputs:
+            obs = jnp.concatenate([obs, self._privileged(sim, cfg.oracle_inputs)])
         return sim._replace(history=history), obs
 
     # ----------------------------------------------------------------------------------- viewers

@@ -70,6 +70,11 @@ GEODESIC = (("reward", "geodesic"), ("goals_per_scene", 1024))
 and its evaluations' goals, are drawn as the other cells' are (1024 per arena)."""
 PROXIMITY_WIDE = (("proximity_reward", -0.5), ("proximity_margin", 0.5))
 """The same, stronger and from further away (a mover at 0.2 m/s closes 0.5 m in 2.5 s)."""
+LONG_STEPS = 400_000
+"""Env steps of the cells that ask where (f) levels off (2.5x ``STEPS``)."""
+PATH_PROXIMITY = REWARD + GEODESIC + (("privileged", ("geodesic",)),) + PROXIMITY
+"""The env of the ``proximity`` preset of ``lt_sac.config``: the geodesic potential, its path
+seen by the critics, the proximity penalty."""
 RECIPE = (("n_step", 3),)
 """The winning combination's learner options (with ``REWARD``'s env options): the ``recipe``
 preset of ``lt_sac.config``."""
@@ -100,17 +105,24 @@ VARIANTS = {
                                       "2 scans", RECIPE, REWARD + GEODESIC + (("history", 2),)
                                       + (("privileged", ("geodesic",)),)),
     "best-geodesic-critic-proximity": ("best + geodesic potential, critics see the path, "
-                                       "proximity penalty", RECIPE,
-                                       REWARD + GEODESIC + (("privileged", ("geodesic",)),)
-                                       + PROXIMITY),
+                                       "proximity penalty", RECIPE, PATH_PROXIMITY),
     "best-geodesic-critic-proximity-wide": ("best + geodesic potential, critics see the path, "
                                             "proximity penalty -0.5 within 0.5 m", RECIPE,
                                             REWARD + GEODESIC + (("privileged", ("geodesic",)),)
                                             + PROXIMITY_WIDE),
+    # where (f) levels off: the proximity preset for LONG_STEPS, alone and with one change
+    "proximity-400k": ("the proximity preset, 400 k steps", RECIPE
+                       + (("total_steps", LONG_STEPS),), PATH_PROXIMITY),
+    "proximity-400k-lr-decay": ("the proximity preset, 400 k steps, lr to 10%", RECIPE
+                                + (("lr_end", 0.1), ("total_steps", LONG_STEPS)), PATH_PROXIMITY),
+    "proximity-400k-oracle-movers": ("the proximity preset, 400 k steps, the policy sees the "
+                                     "movers (oracle)", RECIPE + (("total_steps", LONG_STEPS),),
+                                     PATH_PROXIMITY + (("oracle_inputs", ("movers",)),)),
 }
+LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
-             "best-geodesic-critic-proximity-wide": ("f",)}
+             "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS}}
 """Variants measured on some of ``ARENAS`` only (the movers' features on the arena with movers)."""
 QUICK_VARIANTS = ("fast", "delay2", "best")
 """The quick budget (CI) checks that the table is produced, on (a) with three variants."""
@@ -137,7 +149,7 @@ def cells(budget: Budget) -> list[Cell]:
             label, config, env = VARIANTS[name]
             config = dict(config, eval_every=1)
             if budget == FULL:
-                config["total_steps"] = STEPS
+                config.setdefault("total_steps", STEPS)
             if config.get("actor_every", 1) > 1 and chunk % config["actor_every"]:
                 config["chunk_iterations"] = chunk + config["actor_every"] - chunk % config["actor_every"]
             out.append(cell(s, "sac", name, env=env, config=tuple(sorted(config.items())), label=label))

@@ -80,6 +80,10 @@ def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
     ``source_history``: scans the source sees (default: all). Raises ValueError (the
     controller's ``PolicyFileError``) when the parts do not form a policy."""
     cfg, observer = env.config, env.observer
+    if cfg.oracle_inputs:
+        raise ValueError(f"the policy observes oracle_inputs = {list(cfg.oracle_inputs)}, "
+                         f"features of the simulator that no robot's sensors give: a diagnostic "
+                         f"run, not exported")
     arrays = {"observation/beam_angles": np.asarray(env.angles[env.sparse], np.float64)}
     networks = {}
     for name, layers in (("actor", actor), ("source", source), ("fusion", fusion)):

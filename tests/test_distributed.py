@@ -72,7 +72,9 @@ def _wait(procs) -> None:
 
 
 def _same_run_folder(a: Path, b: Path) -> None:
-    """Bit-identical checkpoints, metrics (but for timings) and final evaluations."""
+    """The same files (so only process 0 of a cluster wrote), bit-identical checkpoints, metrics
+    (but for timings) and final evaluations."""
+    assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
     with np.load(a / "checkpoint.npz") as x, np.load(b / "checkpoint.npz") as y:
         assert sorted(x.files) == sorted(y.files)
         for k in x.files:
@@ -86,22 +88,20 @@ def _same_run_folder(a: Path, b: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("devices, seeds", [(1, 2), (2, 4)], ids=["2x1-device", "2x2-devices"])
-def test_two_processes_equal_one_process_with_their_devices(tmp_path, devices, seeds):
-    argv = ["--seeds", str(seeds), *TINY]
+def test_two_processes_of_two_devices_equal_one_process_of_four(tmp_path):
+    """(One device per process is the killed run's topology, below.)"""
+    argv = ["--seeds", "4", *TINY]
     multi = _start([*argv, "--out", str(tmp_path / "multi"), "--cache-dir", str(tmp_path / "c")],
-                   devices, processes=2)
+                   2, processes=2)
     single = _start([*argv, "--out", str(tmp_path / "single"), "--cache-dir", str(tmp_path / "c")],
-                    2 * devices, processes=1)
+                    4, processes=1)
     _wait(multi + single)
     _same_run_folder(tmp_path / "multi", tmp_path / "single")
-    # Only process 0 wrote: one config, one set of files.
-    assert sorted(p.name for p in (tmp_path / "multi").iterdir()) == sorted(
-        p.name for p in (tmp_path / "single").iterdir())
 
 
 @pytest.mark.slow
 def test_a_killed_multi_process_run_resumes_to_the_same_result(tmp_path):
+    """Two processes of one device each, killed, resumed, against one process of two devices."""
     argv = ["--seeds", "2", *TINY, "--steps", "6100", "--set", "chunk_iterations=100"]
     whole = _start([*argv, "--out", str(tmp_path / "whole")], 2, processes=1)
     killed = _start([*argv, "--out", str(tmp_path / "split")], 1, processes=2)

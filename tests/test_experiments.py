@@ -3,6 +3,7 @@ are shared between entry points, as in the full grid) and writes its table and f
 not checked (these budgets are far too small to learn); what is checked is that each table has a
 row per cell with every column, and the files exist and parse."""
 import csv
+import importlib
 import json
 import os
 import subprocess
@@ -39,12 +40,32 @@ ENTRY_POINTS = [  # module, files it must write, rows of its table
 ]
 
 
-CHAINS = (("table2", "table3", "table4", "figure8", "best"),
-          ("rewards", "generalisation", "fidelity", "scripted", "generalist"))
+CHAINS = (("table2", "table3", "table4", "figure8", "best", "fidelity"),
+          ("rewards", "generalisation", "scripted", "generalist"))
 """After ``pretrain``, two chains of entry points that share no cell (in each, later ones reuse
-earlier runs), run side by side, one cell at a time each, to keep both cores busy without
-spawning worker pools."""
+earlier runs: ``fidelity``'s baselines are ``table4``'s sac-b and lt-sac-b), run side by side, one
+cell at a time each, to keep both cores busy without spawning worker pools."""
 assert sorted(sum(CHAINS, ("pretrain",))) == sorted(e[0] for e in ENTRY_POINTS)
+
+
+def _cell_names(module: str) -> set:
+    """The names of the quick-mode cells ``experiments.<module>`` trains, sources included."""
+    grid = importlib.import_module(f"experiments.{module}")
+    made = grid.cells(True) if module == "generalist" else grid.cells(QUICK)
+    names, todo = set(), list(made)
+    while todo:
+        c = todo.pop()
+        names.add(c.name)
+        todo += [c.pretrained] if c.pretrained is not None else []
+    return names
+
+
+def test_the_chains_share_no_cell_but_the_pretrained_ones():
+    """Two chains that trained one cell at once would write one run folder from two processes."""
+    pretrained = _cell_names("pretrain")
+    trained = [set().union(*[_cell_names(m) for m in chain if hasattr(
+        importlib.import_module(f"experiments.{m}"), "cells")]) - pretrained for chain in CHAINS]
+    assert trained[0] and trained[1] and not trained[0] & trained[1], trained[0] & trained[1]
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,9 @@ from brax.envs.base import State
 
 import envs
 from envs import fidelity, privileged
+from envs.bounds import observation_bounds
 from lt_sac.config import make_config
+from lt_sac.export import policy_arrays
 from lt_sac.nstep import nstep_batch
 from lt_sac.trainer import make_train, make_trainer, privileged_size
 from conftest import ProbeEnv
@@ -153,9 +155,39 @@ def test_fidelity_features_scale_each_value_by_its_range():
     (("fidelity", "fidelity"), "names a feature twice"),
     ("fidelity", "must be a list of names"),
 ])
-def test_bad_privileged_options_are_named(option, message):
-    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
-        envs.EnvConfig(privileged=option)
+@pytest.mark.parametrize("field", ["privileged", "oracle_inputs"])
+def test_bad_privileged_options_are_named(field, option, message):
+    with pytest.raises(ValueError, match=message.replace("privileged", field)
+                       .replace("(", r"\(").replace(")", r"\)")):
+        envs.EnvConfig(**{field: option})
+
+
+def test_oracle_inputs_end_the_observation_with_the_critics_features():
+    """The diagnostic: the policy sees the movers as the critics do, after its own inputs."""
+    plain = envs.make("f")
+    oracle = envs.make("f", privileged=("movers",), oracle_inputs=("movers",))
+    assert oracle.observation_size == plain.observation_size + oracle.privileged_size
+    keys = jax.random.split(jax.random.PRNGKey(2), 16)
+    a, b = jax.jit(jax.vmap(plain.reset))(keys), jax.jit(jax.vmap(oracle.reset))(keys)
+    step_a, step_b = jax.jit(jax.vmap(plain.step)), jax.jit(jax.vmap(oracle.step))
+    resets = 0
+    for i in range(40):
+        n = plain.observation_size
+        np.testing.assert_array_equal(b.obs[:, :n], a.obs)  # its own inputs unchanged
+        np.testing.assert_array_equal(b.obs[:, n:], b.info["privileged"])
+        action = jnp.tile(jnp.array([1.0, 0.4 * np.sin(i)]), (16, 1))
+        a, b = step_a(a, action), step_b(b, action)
+        resets += int(np.sum(np.asarray(b.done)))
+    assert resets > 0  # the new episode's features after an auto-reset
+    low, high = observation_bounds(oracle)
+    assert np.isinf(high[plain.observation_size:]).all() and (high[:plain.observation_size] <= 2).all()
+
+
+def test_a_run_with_oracle_inputs_is_not_exported():
+    env = envs.make("f", privileged=("movers",), oracle_inputs=("movers",))
+    actor = [{"w": np.zeros((env.observation_size, 4)), "b": np.zeros(4)}]
+    with pytest.raises(ValueError, match=r"oracle_inputs = \['movers'\].*not exported"):
+        policy_arrays(env, actor)
 
 
 def test_privileged_critics_need_critics_of_their_own():
