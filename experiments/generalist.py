@@ -43,7 +43,9 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   coupling then takes its speed);
 - the proximity penalty that lifted (c) in ``experiments.recipe`` (``experiments.common.PROXIMITY``:
   -0.2 per step at contact with any obstacle, 0 from 0.3 m of clearance on) on the same 500 k
-  cell; its tests keep it (a reward term changes no success).
+  cell; its tests keep it (a reward term changes no success);
+- the randomisation of the tests in training for 500 k steps, with the last action in the input,
+  the critics seeing the path and the drawn fidelity, and the proximity penalty.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -172,7 +174,12 @@ def cells(quick: bool = False) -> list[Cell]:
             Cell("generalist-mixed-critic-path-proximity-500k", "random", "sac",
                  env=mixed + geo + (("privileged", ("geodesic",)),) + PROXIMITY,
                  config=(("total_steps", 2 * STEPS),),
-                 label="mixed, geodesic, critics see path, proximity penalty, 500 k steps")]
+                 label="mixed, geodesic, critics see path, proximity penalty, 500 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-500k", "random", "sac",
+                 env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
+                 + PROXIMITY, config=(("total_steps", 2 * STEPS),),
+                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
+                       "penalty, 500 k steps")]
     return [grid[1], grid[5]] if quick else grid
 
 

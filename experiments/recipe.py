@@ -20,7 +20,10 @@ after every chunk:
   then a function of what the critics see), and on (f) the movers' positions and velocities too,
   or the last 2 scans in the policy's input (their difference shows the movers' motion); and a
   penalty for coming near any obstacle (``experiments.common.PROXIMITY``; on (f) also a stronger,
-  wider one, ``PROXIMITY_WIDE``).
+  wider one, ``PROXIMITY_WIDE``);
+- where (f) levels off: the ``proximity`` preset for ``LONG_STEPS``, alone, with the learning rate
+  decayed to 10%, with the movers' positions and velocities in the policy's input (the oracle
+  inputs of ``envs.config``: no robot has them), with collision -30, with 128 x 2 networks, with 2 updates per iteration (update-to-data 1/8).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -33,7 +36,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 51 cells, ~2 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 57 cells, ~3 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
@@ -118,8 +121,18 @@ VARIANTS = {
     "proximity-400k-oracle-movers": ("the proximity preset, 400 k steps, the policy sees the "
                                      "movers (oracle)", RECIPE + (("total_steps", LONG_STEPS),),
                                      PATH_PROXIMITY + (("oracle_inputs", ("movers",)),)),
+    "proximity-400k-collision-30": ("the proximity preset, 400 k steps, collision -30", RECIPE
+                                    + (("total_steps", LONG_STEPS),),
+                                    PATH_PROXIMITY + (("collision_reward", -30.0),)),
+    "proximity-400k-wide": ("the proximity preset, 400 k steps, 128 x 2 networks", RECIPE
+                            + (("hidden", (128, 128)), ("total_steps", LONG_STEPS)),
+                            PATH_PROXIMITY),
+    "proximity-400k-updates2": ("the proximity preset, 400 k steps, 2 updates per iteration",
+                                RECIPE + (("total_steps", LONG_STEPS),
+                                          ("updates_per_iteration", 2)), PATH_PROXIMITY),
 }
-LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers")
+LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers",
+                 "proximity-400k-collision-30", "proximity-400k-wide", "proximity-400k-updates2")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
              "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS}}

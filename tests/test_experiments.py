@@ -13,8 +13,11 @@ from pathlib import Path
 import shlex
 from concurrent.futures import ThreadPoolExecutor
 
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
+import envs
 from envs import fidelity
 from envs.config import EnvConfig
 from experiments import generalist, scripted
@@ -226,7 +229,29 @@ def test_a_cell_trained_with_wheel_coupling_meets_each_tests_own_randomisation()
 
 @pytest.mark.slow
 def test_a_robot_standing_still_is_hit_only_by_movers():
-    f = scripted.scripted_success("f", 200, act=scripted.stand_still, seconds=scripted.STILL_S)
-    a = scripted.scripted_success("a", 50, act=scripted.stand_still, seconds=scripted.STILL_S)
+    f = scripted.scripted_success("f", 200, controller=scripted.stand_still, seconds=scripted.STILL_S)
+    a = scripted.scripted_success("a", 50, controller=scripted.stand_still, seconds=scripted.STILL_S)
     assert f["collision_moving"] > 0.05 and f["collision_static"] == 0 and f["success"] == 0
     assert a["collision_moving"] == a["collision_static"] == a["success"] == 0  # (a): no movers
+
+
+@pytest.mark.slow
+def test_the_planner_that_sees_the_movers_avoids_what_the_blind_controller_hits():
+    """On (f), whose failures are the movers: the planner against the go-to-goal controller, on the
+    same trials; and it refuses to drive into a mover parked across its path."""
+    blind = scripted.scripted_success("f", 100)
+    planned = scripted.scripted_success("f", 100, controller=scripted.oracle_planner,
+                                        oracle_inputs=("movers",))
+    assert blind["collision_moving"] > 0.2  # about half the trials (scripted.md)
+    assert planned["collision_moving"] <= 0.05 and planned["success"] >= 0.9
+    env = envs.make("f", oracle_inputs=("movers",))
+    act = scripted.oracle_planner(env)
+    obs = np.zeros(env.observation_size, np.float32)
+    beams = env.observer.scan_size
+    obs[:beams] = 1.0  # nothing in range
+    obs[beams:beams + 2] = (0.0, 2.0 / env.diagonal)  # the goal 2 m straight ahead
+    ahead = np.asarray(act(None, jnp.asarray(obs), None))
+    assert ahead[0] == 1.0 and abs(ahead[1]) < 1e-6  # full speed, straight on
+    obs[beams + 4:beams + 8] = (0.4 / env.config.range_max, 0.0, 0.0, 0.0)  # a mover 0.4 m ahead
+    blocked = np.asarray(act(None, jnp.asarray(obs), None))
+    assert blocked[0] == -1.0 or abs(blocked[1]) > 0.2  # it stops or turns, never drives on

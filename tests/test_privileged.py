@@ -162,6 +162,7 @@ def test_bad_privileged_options_are_named(field, option, message):
         envs.EnvConfig(**{field: option})
 
 
+@pytest.mark.slow
 def test_oracle_inputs_end_the_observation_with_the_critics_features():
     """The diagnostic: the policy sees the movers as the critics do, after its own inputs."""
     plain = envs.make("f")
