@@ -21,7 +21,7 @@ updates_per_iteration`` per chunk.
 
 Runs (budgets are flags; ``--preset``, default ``recipe``, the learner of the committed
 ``learning_recipe.json`` and ``learning_hold_transfer.json``, picks the learner of the (a), (c) and
-(f) runs; ``--preset proximity`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
+(f) runs; ``--preset cautious`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
 the transfer runs' FT-SAC needs ``recipe``: its critics are its source's):
 
 - (a), seeds 0, 1, 2 one at a time, each a ``--budget-a`` (360 s) run: the time / env steps /
@@ -409,7 +409,7 @@ def parse_args(argv=None):
     p.add_argument("--cf-seeds", type=int, help=f"seeds on (c) and (f) (vmapped in cf, one process "
                                                 f"each in cf_seeds), default {FULL['cf_seeds']}")
     p.add_argument("--preset", default="recipe", help="learner of the (a), (c), (f) runs (default "
-                                                      "recipe; proximity: the CLI's default)")
+                                                      "recipe; cautious: the CLI's default)")
     p.add_argument("--eval-trials", type=int, help=f"trials per evaluation, default {FULL['eval_trials']}")
     p.add_argument("--paper-chunk", type=int, help="chunk_iterations of the paper run (default the preset's 5000)")
     p.add_argument("--fast-chunk", type=int, help="chunk_iterations of fast runs (default the preset's 500)")

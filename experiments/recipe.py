@@ -23,7 +23,8 @@ after every chunk:
   wider one, ``PROXIMITY_WIDE``);
 - where (f) levels off: the ``proximity`` preset for ``LONG_STEPS``, alone, with the learning rate
   decayed to 10%, with the movers' positions and velocities in the policy's input (the oracle
-  inputs of ``envs.config``: no robot has them), with collision -30, with 128 x 2 networks, with 2 updates per iteration (update-to-data 1/8).
+  inputs of ``envs.config``: no robot has them), with collision -30 (and that on (c) and (a) for
+  ``STEPS``).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -124,18 +125,16 @@ VARIANTS = {
     "proximity-400k-collision-30": ("the proximity preset, 400 k steps, collision -30", RECIPE
                                     + (("total_steps", LONG_STEPS),),
                                     PATH_PROXIMITY + (("collision_reward", -30.0),)),
-    "proximity-400k-wide": ("the proximity preset, 400 k steps, 128 x 2 networks", RECIPE
-                            + (("hidden", (128, 128)), ("total_steps", LONG_STEPS)),
-                            PATH_PROXIMITY),
-    "proximity-400k-updates2": ("the proximity preset, 400 k steps, 2 updates per iteration",
-                                RECIPE + (("total_steps", LONG_STEPS),
-                                          ("updates_per_iteration", 2)), PATH_PROXIMITY),
+    # and what collision -30, which lifted (f), does on (c) and (a)
+    "proximity-collision-30": ("the proximity preset, collision -30", RECIPE,
+                               PATH_PROXIMITY + (("collision_reward", -30.0),)),
 }
 LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers",
-                 "proximity-400k-collision-30", "proximity-400k-wide", "proximity-400k-updates2")
+                 "proximity-400k-collision-30")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
-             "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS}}
+             "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS},
+             "proximity-collision-30": ("c", "a")}
 """Variants measured on some of ``ARENAS`` only (the movers' features on the arena with movers)."""
 QUICK_VARIANTS = ("fast", "delay2", "best")
 """The quick budget (CI) checks that the table is produced, on (a) with three variants."""

@@ -45,8 +45,9 @@ class TrainConfig:
     """'fast' (the quickest configuration to 0.9 success on (a) of the first measurements, which
     every committed experiment records; the field defaults are its values), 'recipe' (``fast``
     with the reward and the learner options that won in experiments/recipe.py), 'geodesic' (the
-    CLI's default: the recipe on the geodesic potential, whose path the critics see) or 'paper'
-    (Table 1)."""
+    recipe on the geodesic potential, whose path the critics see), 'proximity' (geodesic
+    with a penalty near obstacles), 'cautious' (the CLI's default: proximity with collision -30)
+    or 'paper' (Table 1)."""
     env: tuple = ()
     """Extra env options as ((name, value), ...), applied after the algorithm's and preset's."""
     num_envs: int = 16
@@ -295,10 +296,11 @@ FAST = dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=1
 """[M] see README "Presets": the quickest configuration found to 0.9 success on (a)."""
 
 RECIPE = dict(FAST, n_step=3)
-"""[M] the learner of the ``recipe``, ``geodesic`` and ``proximity`` presets."""
+"""[M] the learner of the ``recipe``, ``geodesic``, ``proximity`` and ``cautious`` presets."""
 RECIPE_ENV = {"heading_offset": math.pi, "reward": "potential", "collision_reward": -10.0}
 GEODESIC_ENV = {**RECIPE_ENV, "reward": "geodesic", "goals_per_scene": 1024,
                 "privileged": ("geodesic",)}
+PROXIMITY_ENV = {**GEODESIC_ENV, "proximity_reward": -0.2, "proximity_margin": 0.3}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": FAST,
@@ -311,6 +313,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # [M] see README "Presets": geodesic with a proximity penalty (experiments/recipe.py,
     # best-geodesic-critic-proximity).
     "proximity": RECIPE,
+    # [M] see README "Presets": proximity with collision -30 (experiments/recipe.py,
+    # proximity-400k-collision-30, proximity-collision-30).
+    "cautious": RECIPE,
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
                   updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
@@ -329,7 +334,10 @@ PRESET_ENV: dict[str, dict[str, Any]] = {
     "geodesic": GEODESIC_ENV,
     # [M] geodesic's, with a penalty per step near any obstacle (envs.reward: -0.2 at contact, 0
     # from 0.3 m of clearance on).
-    "proximity": {**GEODESIC_ENV, "proximity_reward": -0.2, "proximity_margin": 0.3},
+    "proximity": PROXIMITY_ENV,
+    # [M] proximity's, a collision costing -30 instead of -10: on (f), where every failure is a
+    # mover's collision, pooled success 0.942 -> 0.961 at 400 k env steps.
+    "cautious": {**PROXIMITY_ENV, "collision_reward": -30.0},
     # [P] the reward exactly as written.
     "paper": {},
 }

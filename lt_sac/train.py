@@ -39,8 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m lt_sac.train", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", help="a-f, random, or several joined by ',' (default a)")
     p.add_argument("--algo", choices=ALGOS, help="algorithm (default sac)")
-    p.add_argument("--preset", default="proximity", choices=sorted(PRESETS),
-                   help="default proximity (README, Presets)")
+    p.add_argument("--preset", default="cautious", choices=sorted(PRESETS),
+                   help="default cautious (README, Presets)")
     p.add_argument("--pretrained", metavar="RUN_DIR", help="source run of a transfer algorithm")
     p.add_argument("--num-envs", type=int, help="envs stepped together")
     p.add_argument("--steps", type=int, help="total env steps over all envs")

@@ -203,7 +203,7 @@ def test_privileged_critics_need_critics_of_their_own():
         make_trainer(config, HiddenContext(True), actor_only._replace(init_params=lambda p: p))
 
 
-@pytest.mark.parametrize("preset", ["geodesic", "proximity"])
+@pytest.mark.parametrize("preset", ["geodesic", "proximity", "cautious"])
 def test_presets_with_privileged_critics_refuse_the_source_critics_of_ft_and_f_sac(preset):
     for algo in ("ft-sac", "f-sac"):
         with pytest.raises(ValueError, match="needs critics of their own.*use preset 'recipe'"):
@@ -213,9 +213,12 @@ def test_presets_with_privileged_critics_refuse_the_source_critics_of_ft_and_f_s
     assert make_config(preset, algo="t-sac", pretrained="src").env_options()["privileged"] == ("geodesic",)
 
 
-def test_the_proximity_preset_is_geodesic_with_the_penalty():
-    geodesic, proximity = (make_config(p).env_options() for p in ("geodesic", "proximity"))
-    assert {k: v for k, v in proximity.items() if k not in geodesic or geodesic[k] != v} == \
-        {"proximity_reward": -0.2, "proximity_margin": 0.3}
-    assert make_config("proximity").to_dict() | {"preset": "geodesic", "env": None} == \
-        make_config("geodesic").to_dict() | {"env": None}
+@pytest.mark.parametrize("preset, base, change", [
+    ("proximity", "geodesic", {"proximity_reward": -0.2, "proximity_margin": 0.3}),
+    ("cautious", "proximity", {"collision_reward": -30.0})])
+def test_a_preset_is_its_base_with_its_change(preset, base, change):
+    made, under = (make_config(p).env_options() for p in (preset, base))
+    assert {k: v for k, v in made.items() if k not in under or under[k] != v} == change
+    assert set(under) <= set(made)
+    assert make_config(preset).to_dict() | {"preset": base, "env": None} == \
+        make_config(base).to_dict() | {"env": None}
