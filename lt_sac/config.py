@@ -336,7 +336,8 @@ PRESET_ENV: dict[str, dict[str, Any]] = {
     # from 0.3 m of clearance on).
     "proximity": PROXIMITY_ENV,
     # [M] proximity's, a collision costing -30 instead of -10: on (f), where every failure is a
-    # mover's collision, pooled success 0.942 -> 0.961 at 400 k env steps.
+    # mover's collision, pooled success 0.938 -> 0.962 at 400 k env steps (5 seeds vmapped),
+    # 0.938-0.950 -> 0.955-0.977 one seed per process in 120 s.
     "cautious": {**PROXIMITY_ENV, "collision_reward": -30.0},
     # [P] the reward exactly as written.
     "paper": {},
