@@ -242,7 +242,7 @@ def test_the_planner_that_sees_the_movers_avoids_what_the_blind_controller_hits(
     blind = scripted.scripted_success("f", 100)
     planned = scripted.scripted_success("f", 100, controller=scripted.oracle_planner,
                                         oracle_inputs=("movers",))
-    assert blind["collision_moving"] > 0.2  # about half the trials (scripted.md)
+    assert blind["collision_moving"] > 0.2  # a third of the trials (scripted.md)
     assert planned["collision_moving"] <= 0.05 and planned["success"] >= 0.9
     env = envs.make("f", oracle_inputs=("movers",))
     act = scripted.oracle_planner(env)
