@@ -333,6 +333,52 @@ def write_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str
     return stem.with_suffix(".csv"), stem.with_suffix(".md")
 
 
+def read_table(stem: Path) -> list[dict[str, Any]]:
+    """The rows ``write_table`` wrote to ``stem``.csv, numbers parsed back (empty fields: None),
+    so that a table can be rewritten with some of its rows replaced."""
+    def value(text: str) -> Any:
+        if text == "":
+            return None
+        for kind in (int, float):
+            try:
+                return kind(text)
+            except ValueError:
+                pass
+        return text
+
+    with open(stem.with_suffix(".csv"), newline="") as f:
+        return [{k: value(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def replace_rows(stem: Path, rows: Sequence[dict[str, Any]], order: Sequence[str],
+                 key: str) -> list[dict[str, Any]]:
+    """``rows`` and the rows of the table at ``stem`` (``read_table``) that they do not replace
+    (by ``row[key]``), those whose key is in ``order`` only, in the order of ``order``."""
+    new = {r[key] for r in rows}
+    kept = [r for r in read_table(stem) if r[key] in order and r[key] not in new]
+    return sorted(kept + list(rows), key=lambda r: list(order).index(r[key]))
+
+
+def add_only(p: argparse.ArgumentParser, what: str) -> None:
+    """``--only NAME,...``: an entry point trains and evaluates only the named ``what`` and
+    replaces their rows in the tables already in ``--out`` (``replace_rows``); the run folders of
+    a grid measured over many sessions need not all be at hand."""
+    p.add_argument("--only", metavar="NAME,...", type=lambda text: [
+        x.strip() for x in text.split(",") if x.strip()],
+                   help=f"train and evaluate only these {what} and replace their rows in the "
+                        "tables already in --out, keeping the other rows as they are")
+
+
+def check_only(p: argparse.ArgumentParser, only: Sequence[str], allowed: Sequence[str],
+               table: Path) -> None:
+    """Exit 2 (``p.error``) naming an ``--only`` name not in ``allowed``, or a missing ``table``."""
+    bad = sorted(set(only) - set(allowed))
+    if bad:
+        p.error(f"--only: unknown name(s) {bad}; allowed: {', '.join(allowed)}")
+    if not table.with_suffix(".csv").is_file():
+        p.error(f"--only: no table {table.with_suffix('.csv')} to replace rows in")
+
+
 def parser(description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--quick", action="store_true", help="tiny budgets (CI): checks that the "

@@ -64,8 +64,8 @@ import numpy as np
 
 from envs.scenarios import NAMES as ARENAS
 from envs.worlds import NAMES as FAMILIES
-from experiments.common import PAPER_REWARD, PROXIMITY, QUICK, Budget, Cell, parser, setup, \
-    train_cells, write_table, write_timing
+from experiments.common import PAPER_REWARD, PROXIMITY, QUICK, Budget, Cell, add_only, \
+    check_only, parser, replace_rows, setup, train_cells, write_table, write_timing
 from lt_sac.checkpoint import write_atomic
 from lt_sac.pool_evaluation import evaluate_pool
 from lt_sac.runfolder import SUMMARY, read_config
@@ -179,7 +179,12 @@ def cells(quick: bool = False) -> list[Cell]:
                  env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
                  + PROXIMITY, config=(("total_steps", 2 * STEPS),),
                  label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, 500 k steps")]
+                       "penalty, 500 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-500k", "random", "sac",
+                 env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
+                 + PROXIMITY + (("collision_reward", -30.0),), config=(("total_steps", 2 * STEPS),),
+                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
+                       "penalty, collision -30, 500 k steps")]
     return [grid[1], grid[5]] if quick else grid
 
 
@@ -278,6 +283,7 @@ def family_rows(cs: Sequence[Cell], reports: dict[str, dict]) -> list[dict[str, 
 
 def main(argv=None) -> int:
     p = parser("Generalist: procedural worlds, randomisation, curriculum")
+    add_only(p, "cells")
     args = p.parse_args(argv)
     if args.preset not in (None, "recipe"):
         p.error(f"--preset {args.preset}: the generalist trains with the recipe preset")
@@ -288,28 +294,37 @@ def main(argv=None) -> int:
         budget = dataclasses.replace(budget, env=budget.env + PAPER_REWARD)
     t0 = time.time()
     enable_cache()
-    cs = cells(args.quick)
+    cs = order = cells(args.quick)
+    if args.only:
+        check_only(p, args.only, [c.name for c in cs], out / "generalist")
+        cs = [c for c in cs if c.name in args.only]
     trained = train_cells(cs, budget, runs, args.jobs)
     reports = {c.name: pool_reports(c, budget, runs, args.quick) for c in cs}
     names = [t[0] for t in tests(budget, args.quick)]
 
-    held = rows_of(cs, reports, runs, ["held-out", "held-out-dr"], ["success", "cvar"])
+    labels = [c.label for c in order]
+
+    def table(rows: list, stem: str) -> list:  # with --only, the table's other rows kept
+        return replace_rows(out / stem, rows, labels, "label") if args.only else rows
+
+    held = table(rows_of(cs, reports, runs, ["held-out", "held-out-dr"], ["success", "cvar"]),
+                 "generalist")
     write_table(held, [("label", "training", 0), ("seeds", "seeds", 0),
                        ("held-out_success", "S, DR off", 3), ("held-out_cvar", "CVaR-10%, DR off", 3),
                        ("held-out-dr_success", "S, DR on", 3), ("held-out-dr_cvar", "CVaR-10%, DR on", 3),
                        ("train_s", "train s", 0), ("start_s", "start s", 0)],
                 out / "generalist", "Held-out layouts (every family, layout_seed 1000)")
-    families = family_rows(cs, reports)
+    families = table(family_rows(cs, reports), "generalist_families")
     write_table(families, [("label", "training", 0)] + [
         (f"{t}_{f}", f"{f}{', DR on' if t.endswith('dr') else ''}", 2)
         for t in ("held-out", "held-out-dr") for f in FAMILIES],
         out / "generalist_families", "Held-out success per world family, DR off and on")
     arena_names = [n for n in names if n.removesuffix("-dr") in budget.scenarios]
-    zero = rows_of(cs, reports, runs, arena_names, ["success"])
+    zero = table(rows_of(cs, reports, runs, arena_names, ["success"]), "generalist_zero_shot")
     write_table(zero, [("label", "training", 0)] + [(f"{n}_success", n, 2) for n in arena_names],
                 out / "generalist_zero_shot", "Zero-shot success on (a)-(f): DR off, DR on (-dr)")
     alone = [n for n in names if n not in arena_names and not n.startswith("held-out")]
-    sens = rows_of(cs, reports, runs, alone, ["success"])
+    sens = table(rows_of(cs, reports, runs, alone, ["success"]), "generalist_sensitivity")
     write_table(sens, [("label", "training", 0)] + [(f"{n}_success", n, 2) for n in alone],
                 out / "generalist_sensitivity", "Each imperfection alone at its maximum")
     write_timing(out, "generalist", time.time() - t0, replace=trained > 0)

@@ -52,8 +52,9 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from experiments.common import (FULL, PROXIMITY, Budget, Cell, cell, evaluate_rows, parser,
-                                setup, train_cells, write_table, write_timing)
+from experiments.common import (FULL, PROXIMITY, Budget, Cell, add_only, cell, check_only,
+                                evaluate_rows, parser, replace_rows, setup, train_cells,
+                                write_table, write_timing)
 from lt_sac.runfolder import SUMMARY, is_finished, read_json, read_metrics
 from lt_sac.scoring import mean_ci95
 
@@ -125,12 +126,26 @@ VARIANTS = {
     "proximity-400k-collision-30": ("the proximity preset, 400 k steps, collision -30", RECIPE
                                     + (("total_steps", LONG_STEPS),),
                                     PATH_PROXIMITY + (("collision_reward", -30.0),)),
+    # what lifts (f) further on top of collision -30: a dearer collision, wider networks, a
+    # larger batch
+    "proximity-400k-collision-50": ("the proximity preset, 400 k steps, collision -50", RECIPE
+                                    + (("total_steps", LONG_STEPS),),
+                                    PATH_PROXIMITY + (("collision_reward", -50.0),)),
+    "proximity-400k-collision-30-wide": ("the proximity preset, 400 k steps, collision -30, "
+                                         "128 x 2 networks", RECIPE + (("hidden", (128, 128)),
+                                         ("total_steps", LONG_STEPS)),
+                                         PATH_PROXIMITY + (("collision_reward", -30.0),)),
+    "proximity-400k-collision-30-batch512": ("the proximity preset, 400 k steps, collision -30, "
+                                             "batch 512", RECIPE + (("batch_size", 512),
+                                             ("total_steps", LONG_STEPS)),
+                                             PATH_PROXIMITY + (("collision_reward", -30.0),)),
     # and what collision -30, which lifted (f), does on (c) and (a)
     "proximity-collision-30": ("the proximity preset, collision -30", RECIPE,
                                PATH_PROXIMITY + (("collision_reward", -30.0),)),
 }
 LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers",
-                 "proximity-400k-collision-30")
+                 "proximity-400k-collision-30", "proximity-400k-collision-50",
+                 "proximity-400k-collision-30-wide", "proximity-400k-collision-30-batch512")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
              "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS},
@@ -209,10 +224,15 @@ def annotate(rows: list[dict[str, Any]], runs: Path, loads: dict[str, list]) -> 
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = parser(TITLE).parse_args(argv)
+    p = parser(TITLE)
+    add_only(p, "variants")
+    args = p.parse_args(argv)
     budget, out, runs = setup(args)
     t0 = time.time()
-    grid = cells(budget)
+    grid = order = cells(budget)
+    if args.only:
+        check_only(p, args.only, list(VARIANTS), out / NAME)
+        grid = [c for c in grid if c.name.split("-", 2)[2] in args.only]
     load_path = out / f"{NAME}_load.json"
     loads = json.loads(load_path.read_text()) if load_path.is_file() else {}
     trained = 0
@@ -227,6 +247,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         trained += 1
     rows = evaluate_rows(grid, budget, runs, args.jobs)
     annotate(rows, runs, loads)
+    if args.only:
+        rows = replace_rows(out / NAME, rows, [c.name for c in order], "cell")
     write_table(rows, COLUMNS, out / NAME, TITLE)
     write_timing(out, NAME, time.time() - t0, replace=trained > 0)
     print(f"{NAME}: {out / NAME}.md ({time.time() - t0:.0f} s)")

@@ -11,7 +11,7 @@ way, not wait for them to pass.
 And how much of that is avoidable: a planner that sees the movers (``oracle_planner``: each
 mover's position and velocity, the env's ``oracle_inputs=("movers",)``, which no robot has; the
 walls and statics from the sparse scan as the policy gets it). At every step it tries
-``PLAN_ARCS`` arcs of constant (v, w) for ``PLAN_STEPS`` steps, the movers extrapolated at their
+``len(PLAN_SPEEDS) x PLAN_TURNS`` arcs of constant (v, w) for ``PLAN_STEPS`` steps, the movers extrapolated at their
 present velocity, and drives the first step of the arc that keeps ``PLAN_MARGIN`` of clearance
 and ends nearest the goal (none clear: the one whose closest approach is furthest). A lower bound
 on what a policy that knew the traffic could reach, not a ceiling: its plans are short and its
@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
+from envs.robot import integrate
 from experiments.common import parser, setup, write_table, write_timing
 from lt_sac.evaluation import summarize_trials
 from lt_sac.rollout import Policy, run_trials
@@ -41,7 +42,6 @@ PLAN_SPEEDS = (0.0, 0.25, 0.5, 0.75, 1.0)
 """Forward speeds of the planner's arcs, fractions of v_max."""
 PLAN_TURNS = 9
 """Turn rates of its arcs, evenly spaced in [-w_max, w_max]."""
-PLAN_ARCS = len(PLAN_SPEEDS) * PLAN_TURNS
 PLAN_STEPS = 15
 """Control steps of each arc (3 s at dt = 0.2 s)."""
 PLAN_MARGIN = 0.05
@@ -75,6 +75,18 @@ def stand_still(env: envs.NavEnv):
     return lambda params, obs, hyper: jnp.broadcast_to(jnp.array([-1.0, 0.0]), obs.shape[:-1] + (2,))
 
 
+def arc_poses(v: jnp.ndarray, w: jnp.ndarray, dt: float) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """x, y (K, PLAN_STEPS) (m) of the robot's poses after each of ``PLAN_STEPS`` steps of
+    ``dt`` (s) at each of K constant (v, w) (m/s, rad/s), from the origin facing +x: the
+    simulator's own motion model (``envs.robot.integrate``)."""
+    def step(poses, _):
+        poses = jax.vmap(integrate, (0, 0, None))(poses, jnp.stack([v, w], -1), dt)
+        return poses, poses[:, :2]
+
+    _, xy = jax.lax.scan(step, jnp.zeros((v.shape[0], 3)), None, length=PLAN_STEPS)  # (H, K, 2)
+    return xy[..., 0].T, xy[..., 1].T
+
+
 def oracle_planner(env: envs.NavEnv):
     """``act(params, obs, hyper)`` of the planner (module docstring) in ``env``, a raw-scan env
     with ``oracle_inputs=("movers",)``: obs (..., D) is the 41-beam scan / range_max, heading /
@@ -86,11 +98,7 @@ def oracle_planner(env: envs.NavEnv):
     v = jnp.repeat(jnp.asarray(PLAN_SPEEDS), PLAN_TURNS) * cfg.v_max
     w = jnp.tile(jnp.linspace(-1.0, 1.0, PLAN_TURNS), len(PLAN_SPEEDS)) * cfg.w_max
     t = cfg.dt * jnp.arange(1, PLAN_STEPS + 1)  # (H,) s
-    # Poses along every arc from the robot's own frame, (K, H): exact unicycle arcs.
-    yaw = w[:, None] * t[None]
-    safe_w = jnp.where(jnp.abs(w) > 1e-6, w, 1.0)[:, None]
-    x = jnp.where(jnp.abs(w)[:, None] > 1e-6, v[:, None] * jnp.sin(yaw) / safe_w, v[:, None] * t)
-    y = jnp.where(jnp.abs(w)[:, None] > 1e-6, v[:, None] * (1 - jnp.cos(yaw)) / safe_w, 0.0)
+    x, y = arc_poses(v, w, cfg.dt)
     action = jnp.stack([2.0 * v / cfg.v_max - 1.0, w / cfg.w_max], axis=-1)  # (K, 2)
 
     def plan(obs):

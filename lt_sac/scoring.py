@@ -11,6 +11,7 @@ episodes of the run.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Optional, Sequence
 
@@ -31,9 +32,12 @@ def wilson_interval(successes: float, trials: int, z: float = 1.96) -> tuple[flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+@functools.lru_cache(maxsize=None)
 def student_t_quantile(p: float, df: int) -> float:
     """The ``p`` quantile (0.5 < p < 1) of Student's t with ``df`` degrees of freedom, by bisection
-    on its CDF, 1 - I_{df / (df + t^2)}(df / 2, 1 / 2) / 2 (the regularised incomplete beta)."""
+    on its CDF, 1 - I_{df / (df + t^2)}(df / 2, 1 / 2) / 2 (the regularised incomplete beta).
+    Cached: its 60 evaluations of the CDF cost about 30 ms, and a table asks for the same few
+    (p, df) again and again."""
     if not 0.5 < p < 1 or df < 1:
         raise ValueError(f"p = {p} must be in (0.5, 1) and df = {df} >= 1")
     cdf = lambda t: 1.0 - 0.5 * float(betainc(df / 2.0, 0.5, df / (df + t * t)))

@@ -21,8 +21,10 @@ import envs
 from envs import fidelity
 from envs.config import EnvConfig
 from experiments import generalist, scripted
-from experiments.common import QUICK, cell, config_of, parser, setup, train_command, write_timing
+from experiments.common import (QUICK, cell, config_of, parser, read_table, setup, train_command,
+                                write_timing)
 from lt_sac import train as train_cli
+from lt_sac.runfolder import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 COUPLING = fidelity.NAMES.index("coupling")
@@ -255,3 +257,32 @@ def test_the_planner_that_sees_the_movers_avoids_what_the_blind_controller_hits(
     obs[beams + 4:beams + 8] = (0.4 / env.config.range_max, 0.0, 0.0, 0.0)  # a mover 0.4 m ahead
     blocked = np.asarray(act(None, jnp.asarray(obs), None))
     assert blocked[0] == -1.0 or abs(blocked[1]) > 0.2  # it stops or turns, never drives on
+
+
+def test_generalist_only_replaces_the_named_cells_rows_in_every_table(tmp_path, monkeypatch):
+    """``--only``: each of the four tables gets the named cell's new row, and keeps every other
+    row it had, in the grid's order."""
+    grid = generalist.cells()
+    for c in grid:  # every cell finished: nothing to train
+        (tmp_path / "runs" / c.name).mkdir(parents=True)
+        write_json(tmp_path / "runs" / c.name / "summary.json", {"status": "finished"})
+    names = [t[0] for t in generalist.tests(generalist.FULL, False)]
+
+    def reports(value):
+        run = {"success": value, "cvar": value, "per_layout": [value] * len(generalist.FAMILIES)}
+        return {name: {"runs": [run, run]} for name in names}
+
+    monkeypatch.setattr(generalist, "pool_reports", lambda c, *args: reports(0.25))
+    where = ["--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs")]
+    assert generalist.main(where) == 0  # every cell "evaluated" at 0.25
+    target = grid[3]
+    monkeypatch.setattr(generalist, "pool_reports", lambda c, *args: reports(0.75))
+    assert generalist.main(["--only", target.name] + where) == 0
+    for stem in ("generalist", "generalist_families", "generalist_zero_shot",
+                 "generalist_sensitivity"):
+        table = read_table(tmp_path / "out" / stem)
+        assert [r["label"] for r in table] == [c.label for c in grid], stem
+        numbers = [{v for k, v in r.items() if k.startswith(tuple(names))
+                    and not k.endswith("_ci95")} for r in table]
+        assert all(n == ({0.75} if r["label"] == target.label else {0.25})
+                   for n, r in zip(numbers, table)), stem

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 import envs
+from experiments import recipe
+from experiments.common import FULL, read_table, write_table
 from experiments.recipe import annotate
 from lt_sac.checkpoint import save_checkpoint
 from lt_sac.config import PRESET_ENV, PRESETS, TrainConfig, make_config
@@ -222,6 +224,48 @@ def test_the_recipe_table_reads_the_last_minute_and_the_first_times(tmp_path):
     assert row["updates95"] == pytest.approx((400 + 300) / 2)
     assert (row["wall_s"], row["env_steps"], row["updates"]) == (120.0, 6000, 600)
     assert row["start_s"] == 30.0 and row["load"] == "1.5-2.5"
+
+
+def test_a_table_reads_back_as_it_was_written(tmp_path):
+    rows = [{"cell": "x", "seeds": 5, "S": 0.25, "S_ci95": 0.125, "label": "a, b", "t90": None},
+            {"cell": "y", "seeds": 3, "S": 1.0, "S_ci95": None, "label": "c", "t90": 12.5}]
+    write_table(rows, recipe.COLUMNS, tmp_path / "t")
+    assert read_table(tmp_path / "t") == rows
+
+
+def test_only_retrains_the_named_variants_and_keeps_the_other_rows(tmp_path, monkeypatch):
+    """``--only``: the named variant's rows are evaluated anew, every other row is the table's,
+    in the grid's order."""
+    grid = recipe.cells(FULL)
+    for c in grid:  # every cell finished: nothing to train
+        (tmp_path / "runs" / c.name).mkdir(parents=True)
+        write_json(tmp_path / "runs" / c.name / "summary.json", {"status": "finished"})
+    old = [{"cell": c.name, "scenario": c.scenario, "label": "old", "pooled": 0.5} for c in grid]
+    write_table(old[::-1], recipe.COLUMNS, tmp_path / "out" / recipe.NAME)
+    evaluated = []
+
+    def evaluate(cells, *args):
+        evaluated.extend(c.name for c in cells)
+        return [{"cell": c.name, "scenario": c.scenario, "label": "new", "pooled": 0.75}
+                for c in cells]
+
+    monkeypatch.setattr(recipe, "evaluate_rows", evaluate)
+    monkeypatch.setattr(recipe, "annotate", lambda rows, runs, loads: None)
+    where = ["--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs")]
+    assert recipe.main(["--only", "fast,proximity-400k"] + where) == 0
+    assert evaluated == ["sac-c-fast", "sac-f-fast", "sac-f-proximity-400k", "sac-a-fast"]
+    table = read_table(tmp_path / "out" / recipe.NAME)
+    assert [r["cell"] for r in table] == [c.name for c in grid]
+    assert {r["cell"] for r in table if r["label"] == "new"} == set(evaluated)
+    assert all(r["pooled"] == (0.75 if r["label"] == "new" else 0.5) for r in table)
+
+
+@pytest.mark.parametrize("only, needle", [("fast,nonsense", "unknown name(s) ['nonsense']"),
+                                          ("fast", "no table")])
+def test_only_refuses_an_unknown_variant_or_a_missing_table(only, needle, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        recipe.main(["--only", only, "--out", str(tmp_path), "--runs", str(tmp_path)])
+    assert exit_.value.code == 2 and needle in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("algo", ["sac", "l-sac"])
