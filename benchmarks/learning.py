@@ -22,7 +22,9 @@ updates_per_iteration`` per chunk.
 Runs (budgets are flags; ``--preset``, default ``recipe``, the learner of the committed
 ``learning_recipe.json`` and ``learning_hold_transfer.json``, picks the learner of the (a), (c) and
 (f) runs; ``--preset cautious`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
-the transfer runs' FT-SAC needs ``recipe``: its critics are its source's):
+the transfer runs' FT-SAC needs ``recipe``: its critics are its source's; ``--set FIELD=VALUE``
+and ``--env OPTION=VALUE`` change every run's learner as in ``python -m lt_sac.train``, checked
+before the first run; ``--arenas f`` keeps the (c)/(f) groups to one arena):
 
 - (a), seeds 0, 1, 2 one at a time, each a ``--budget-a`` (360 s) run: the time / env steps /
   updates at the first evaluation with success >= 0.9 and >= 0.95, and whether it held: the
@@ -116,12 +118,14 @@ def worker(spec: dict) -> dict:
     import numpy as np
 
     from envs.config import OUTCOMES
+    from lt_sac.cli_options import option_pairs
     from lt_sac.config import make_config
     from lt_sac.sweep import Sweep
 
     import_s = time.perf_counter() - T_PROCESS
-    overrides = dict(scenario=spec["scenario"], seed=spec["seed"], eval_trials=spec["eval_trials"],
-                     total_steps=10 ** 9)
+    overrides = dict(option_pairs(spec["set"], "--set"), scenario=spec["scenario"],
+                     seed=spec["seed"], eval_trials=spec["eval_trials"], total_steps=10 ** 9,
+                     env=tuple(sorted(option_pairs(spec["env"], "--env").items())))
     if spec.get("chunk_iterations"):
         overrides["chunk_iterations"] = spec["chunk_iterations"]
     if spec.get("pretrained"):
@@ -272,7 +276,7 @@ def targets(result: dict) -> list:
 # ------------------------------------------------------------------------------------ parent
 def plan(args) -> list:
     specs = []
-    base = dict(eval_trials=args.eval_trials)
+    base = dict(eval_trials=args.eval_trials, set=args.set, env=args.env)
     if "a_seeds" in args.runs:
         for s in range(args.seeds):
             specs.append(dict(base, name=f"a-{args.preset}-seed{s}", group="a_seeds", scenario="a",
@@ -283,12 +287,12 @@ def plan(args) -> list:
                           scenario="a", preset=args.preset, seed=0, vmap_seeds=args.vmap_seeds,
                           budget_s=args.budget_a, chunk_iterations=args.fast_chunk))
     if "cf" in args.runs:
-        for sc in ("c", "f"):
+        for sc in args.arenas:
             specs.append(dict(base, name=f"{sc}-{args.preset}-vmap{args.cf_seeds}", group="cf",
                               scenario=sc, preset=args.preset, seed=0, vmap_seeds=args.cf_seeds,
                               budget_s=args.budget_cf, chunk_iterations=args.fast_chunk))
     if "cf_seeds" in args.runs:
-        for sc in ("c", "f"):
+        for sc in args.arenas:
             for s in range(args.cf_seeds):
                 specs.append(dict(base, name=f"{sc}-{args.preset}-seed{s}", group="cf_seeds",
                                   scenario=sc, preset=args.preset, seed=s, vmap_seeds=0,
@@ -298,7 +302,7 @@ def plan(args) -> list:
                           seed=0, vmap_seeds=0, budget_s=args.budget_paper,
                           chunk_iterations=args.paper_chunk))
     if "transfer" in args.runs:
-        for sc, source in TRANSFER["sources"]:
+        for sc, source in [x for x in TRANSFER["sources"] if x[0] in args.arenas]:
             specs.append(dict(base, name=f"{sc}-{TRANSFER['algo']}-vmap{args.cf_seeds}",
                               group="transfer", scenario=sc, preset=args.preset, seed=0,
                               vmap_seeds=args.cf_seeds, budget_s=args.budget_cf,
@@ -410,6 +414,14 @@ def parse_args(argv=None):
                                                 f"each in cf_seeds), default {FULL['cf_seeds']}")
     p.add_argument("--preset", default="recipe", help="learner of the (a), (c), (f) runs (default "
                                                       "recipe; cautious: the CLI's default)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="TrainConfig field over the preset's in every run (JSON values), as in "
+                        "python -m lt_sac.train")
+    p.add_argument("--env", action="append", default=[], metavar="OPTION=VALUE",
+                   help="env option over the preset's in every run (JSON values), as in "
+                        "python -m lt_sac.train")
+    p.add_argument("--arenas", default="c,f", help="arenas of the cf, cf_seeds and transfer "
+                                                   "groups, from c,f (default both)")
     p.add_argument("--eval-trials", type=int, help=f"trials per evaluation, default {FULL['eval_trials']}")
     p.add_argument("--paper-chunk", type=int, help="chunk_iterations of the paper run (default the preset's 5000)")
     p.add_argument("--fast-chunk", type=int, help="chunk_iterations of fast runs (default the preset's 500)")
@@ -433,10 +445,21 @@ def parse_args(argv=None):
             or args.source_episodes < 1:
         p.error("--seeds must be >= 0, --vmap-seeds and --cf-seeds >= 2, --eval-trials and "
                 "--source-episodes >= 1")
-    from lt_sac.config import PRESETS  # lazy, as everywhere in this script: JAX after the flags
+    args.arenas = tuple(a.strip() for a in args.arenas.split(",") if a.strip())
+    if not args.arenas or set(args.arenas) - {"c", "f"}:
+        p.error(f"--arenas {','.join(args.arenas)!r}: allowed c, f or c,f")
+    # lazy, as everywhere in this script: JAX after the flags
+    from lt_sac.cli_options import option_pairs
+    from lt_sac.config import PRESETS, make_config
+    from lt_sac.train import validate_env
 
     if args.preset not in PRESETS:
         p.error(f"--preset {args.preset!r} is unknown; allowed: {', '.join(sorted(PRESETS))}")
+    try:  # every run's config, checked before any run starts
+        env = tuple(sorted(option_pairs(args.env, "--env").items()))
+        validate_env(make_config(args.preset, **option_pairs(args.set, "--set"), env=env))
+    except (ValueError, TypeError) as e:
+        p.error(f"--set / --env: {e}")
     return args
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.common import FULL, Budget, Cell, cell, run_table
+from experiments.common import Budget, Cell, cell, run_table
 
 ARENAS = ("c", "f")
 ALGO = "residual"
@@ -49,7 +49,7 @@ COLUMNS = (("scenario", "arena", 0), ("algo", "algorithm", 0), ("seeds", "seeds"
 def cells(budget: Budget) -> list[Cell]:
     """The best configuration on (c) and (f); the quick budget has neither, so it uses (b)."""
     arenas = [s for s in ARENAS if s in budget.scenarios] or ["b"]
-    steps = STEPS if budget == FULL else budget.steps
+    steps = budget.steps if budget.quick else STEPS
     return [cell(s, ALGO, "best", env=ENV, config=(("total_steps", steps), ("eval_every", 1),
                                                         ("lr_end", LR_END), ("gamma", GAMMA)),
                  label="best") for s in arenas]

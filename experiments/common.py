@@ -74,6 +74,9 @@ class Budget:
     """Run the fixed start-goal path-length test (L); without it L is the success test's."""
     preset: str = "fast"
     """The ``TrainConfig`` preset every cell starts from (``lt_sac.config.PRESETS``)."""
+    quick: bool = False
+    """The CI budget (``--quick``): an entry point may train only some of its cells, enough to
+    produce every table and figure; their values are not read."""
 
 
 FULL = Budget(seeds=5, steps=100_000, pretrain_episodes=1500, pretrain_steps=150_000, trials=100,
@@ -83,7 +86,7 @@ QUICK = Budget(seeds=2, steps=600, pretrain_episodes=4, pretrain_steps=600, tria
                overrides=(("hidden", (8,)), ("num_envs", 4), ("chunk_iterations", 25),
                           ("learning_starts", 100), ("batch_size", 16), ("buffer_size", 1000),
                           ("eval_every", 0), ("record_episodes", 0)),
-               env=(("episode_pairs", 16), ("random_layouts", 4)), path_test=False)
+               env=(("episode_pairs", 16), ("random_layouts", 4)), path_test=False, quick=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -362,7 +365,8 @@ def replace_rows(stem: Path, rows: Sequence[dict[str, Any]], order: Sequence[str
 def add_only(p: argparse.ArgumentParser, what: str) -> None:
     """``--only NAME,...``: an entry point trains and evaluates only the named ``what`` and
     replaces their rows in the tables already in ``--out`` (``replace_rows``); the run folders of
-    a grid measured over many sessions need not all be at hand."""
+    a grid measured over many sessions need not all be at hand. The recorded timing of the whole
+    grid (``write_timing``) stays; each row has its cell's own seconds."""
     p.add_argument("--only", metavar="NAME,...", type=lambda text: [
         x.strip() for x in text.split(",") if x.strip()],
                    help=f"train and evaluate only these {what} and replace their rows in the "

@@ -96,7 +96,7 @@ QUICK_BUDGET = dataclasses.replace(QUICK, preset="recipe")
 
 
 def cells(quick: bool = False) -> list[Cell]:
-    """The training setups (the quick budget's: two of them)."""
+    """The training setups (the quick budget's: one, with DR and the last action)."""
     dr = (("randomize", RANDOMIZE),)
     learn = (("curriculum", "learnability"),)
     mixed = (("worlds", MIXED),)
@@ -185,7 +185,7 @@ def cells(quick: bool = False) -> list[Cell]:
                  + PROXIMITY + (("collision_reward", -30.0),), config=(("total_steps", 2 * STEPS),),
                  label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
                        "penalty, collision -30, 500 k steps")]
-    return [grid[1], grid[5]] if quick else grid
+    return [grid[5]] if quick else grid
 
 
 UNSHAPED = (("reward", "potential"), ("goals_per_scene", None))
@@ -207,7 +207,8 @@ def unshaped(c: Cell) -> tuple:
 
 def tests(budget: Budget, quick: bool, undo: tuple = ()) -> list[tuple[str, str, tuple, int]]:
     """(name, scenario, env options, trials per layout) of every test of a cell, each with
-    ``undo`` (``unshaped``) first."""
+    ``undo`` (``unshaped``) first (quick: both held-out pools, the first arena with DR off, one
+    imperfection alone: each table gets a column)."""
     layouts = dict(budget.env).get("random_layouts", LAYOUTS)
     held = (("worlds", MIXED), ("layout_seed", HELD_OUT_SEED), ("random_layouts", layouts))
     per_arena = 4 if quick else 100
@@ -216,10 +217,11 @@ def tests(budget: Budget, quick: bool, undo: tuple = ()) -> list[tuple[str, str,
     out = [("held-out", "random", held + off, per_layout),
            ("held-out-dr", "random", held + on, per_layout)]
     for arena in budget.scenarios[:1] if quick else budget.scenarios:
-        out += [(arena, arena, off, per_arena), (f"{arena}-dr", arena, on, per_arena)]
+        out += [(arena, arena, off, per_arena)] + ([] if quick else [(f"{arena}-dr", arena, on,
+                                                                      per_arena)])
     for arena in [a for a in ("c", "f") if a in budget.scenarios] or list(budget.scenarios[-1:]):
         out += [(f"{arena}-{name}", arena, (("randomize", ranges),), per_arena)
-                for name, ranges in (ALONE[1:3] if quick else ALONE)]
+                for name, ranges in (ALONE[1:2] if quick else ALONE)]
     return [(name, sc, undo + env, k) for name, sc, env, k in out]
 
 
@@ -327,7 +329,7 @@ def main(argv=None) -> int:
     sens = table(rows_of(cs, reports, runs, alone, ["success"]), "generalist_sensitivity")
     write_table(sens, [("label", "training", 0)] + [(f"{n}_success", n, 2) for n in alone],
                 out / "generalist_sensitivity", "Each imperfection alone at its maximum")
-    write_timing(out, "generalist", time.time() - t0, replace=trained > 0)
+    write_timing(out, "generalist", time.time() - t0, replace=trained > 0 and not args.only)
     print(f"generalist: {out / 'generalist'}.md ({time.time() - t0:.0f} s)")
     return 0
 

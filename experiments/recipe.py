@@ -37,7 +37,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 57 cells, ~3 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 60 cells, ~3 h on 2 cores, one at a time
 """
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from experiments.common import (FULL, PROXIMITY, Budget, Cell, add_only, cell, check_only,
+from experiments.common import (PROXIMITY, Budget, Cell, add_only, cell, check_only,
                                 evaluate_rows, parser, replace_rows, setup, train_cells,
                                 write_table, write_timing)
 from lt_sac.runfolder import SUMMARY, is_finished, read_json, read_metrics
@@ -168,14 +168,14 @@ def cells(budget: Budget) -> list[Cell]:
     """Every variant on every arena of ``ARENAS`` (the quick budget: ``QUICK_VARIANTS`` on (a),
     its only arena of the three)."""
     arenas = [s for s in ARENAS if s in budget.scenarios]
-    names = VARIANTS if budget == FULL else QUICK_VARIANTS
+    names = QUICK_VARIANTS if budget.quick else VARIANTS
     chunk = dict(budget.overrides).get("chunk_iterations", 500)
     out = []
     for s in arenas:
         for name in [n for n in names if s in ARENAS_OF.get(n, ARENAS)]:
             label, config, env = VARIANTS[name]
             config = dict(config, eval_every=1)
-            if budget == FULL:
+            if not budget.quick:
                 config.setdefault("total_steps", STEPS)
             if config.get("actor_every", 1) > 1 and chunk % config["actor_every"]:
                 config["chunk_iterations"] = chunk + config["actor_every"] - chunk % config["actor_every"]
@@ -250,7 +250,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.only:
         rows = replace_rows(out / NAME, rows, [c.name for c in order], "cell")
     write_table(rows, COLUMNS, out / NAME, TITLE)
-    write_timing(out, NAME, time.time() - t0, replace=trained > 0)
+    write_timing(out, NAME, time.time() - t0, replace=trained > 0 and not args.only)
     print(f"{NAME}: {out / NAME}.md ({time.time() - t0:.0f} s)")
     return 0
 

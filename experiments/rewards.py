@@ -20,6 +20,8 @@ REWARDS = {  # tag: (label, env options)
     "ibrm": ("IBRM, corrected heading", (("reward", "ibrm"),)),
     "potential": ("potential", (("reward", "potential"),)),
 }
+QUICK_TAGS = ("paper-ibrm", "", "potential")
+"""The quick budget's rewards: one of each mode (plain, IBRM, potential)."""
 COLUMNS = (("scenario", "arena", 0), ("label", "reward", 0), ("seeds", "seeds", 0),
            ("S", "S", 2), ("timeout", "timeout", 2), ("stagnation", "stagnation", 2),
            ("collision_static", "coll. static", 2), ("collision_moving", "coll. moving", 2),
@@ -28,7 +30,7 @@ COLUMNS = (("scenario", "arena", 0), ("label", "reward", 0), ("seeds", "seeds", 
 
 def cells(budget: Budget) -> list[Cell]:
     return [cell(s, "sac", tag, env=env, label=label) for s in ARENAS if s in budget.scenarios
-            for tag, (label, env) in REWARDS.items()]
+            for tag, (label, env) in REWARDS.items() if tag in QUICK_TAGS or not budget.quick]
 
 
 def main(argv=None) -> int:

@@ -221,3 +221,24 @@ def test_learning_refuses_bad_source_episodes(capsys):
     with pytest.raises(SystemExit) as exc:
         learning.parse_args(["--source-episodes", "0"])
     assert exc.value.code == 2 and "--source-episodes" in capsys.readouterr().err
+
+
+def test_learning_carries_set_and_env_to_every_run_of_the_arenas_asked():
+    args = learning.parse_args(["--runs", "cf_seeds,transfer", "--cf-seeds", "2", "--arenas", "f",
+                                "--set", "hidden=[128, 128]", "--env", "collision_reward=-30"])
+    specs = learning.plan(args)
+    assert [(s["group"], s["scenario"]) for s in specs] == \
+        [("cf_seeds", "f"), ("cf_seeds", "f"), ("transfer", "f")]
+    assert all(s["set"] == ["hidden=[128, 128]"] and s["env"] == ["collision_reward=-30"]
+               for s in specs)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--set", "hiden=3"], "unknown config field(s) ['hiden']"),
+    (["--env", "nope=1"], "unknown env option(s) ['nope']"),
+    (["--set", "hidden=[0]"], "hidden = (0,)"),
+    (["--arenas", "c,g"], "--arenas 'c,g'")])
+def test_learning_refuses_a_bad_override_before_any_run(argv, needle, capsys):
+    with pytest.raises(SystemExit) as exc:
+        learning.parse_args(argv)
+    assert exc.value.code == 2 and needle in capsys.readouterr().err

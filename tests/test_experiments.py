@@ -35,21 +35,22 @@ ENTRY_POINTS = [  # module, files it must write, rows of its table
     ("table3", ["table3.md", "table3.csv", "figure6_a.png", "figure6_b.png"], 4),
     ("table4", ["table4.md", "table4.csv", "figure7_b.png", "figure9.png"], 7),
     ("figure8", ["figure8.png", "figure8_lt-sac-b.mcap", "figure8_sac-b.mcap"], None),
-    ("rewards", ["rewards.md", "rewards.csv", "rewards_curves_a.png"], 5),
+    ("rewards", ["rewards.md", "rewards.csv", "rewards_curves_a.png"], 3),
     ("generalisation", ["generalisation.md", "generalisation.csv"], 4),
     ("fidelity", ["fidelity.md", "fidelity.csv"], 4),
     ("scripted", ["scripted.md", "scripted.csv"], 2),
     ("best", ["best.md", "best.csv", "best_curves_b.png"], 1),
     ("generalist", ["generalist.md", "generalist.csv", "generalist_zero_shot.md",
-                    "generalist_sensitivity.csv", "generalist_families.md"], 2),
+                    "generalist_sensitivity.csv", "generalist_families.md"], 1),
 ]
 
 
-CHAINS = (("table2", "table3", "table4", "figure8", "best", "fidelity"),
-          ("rewards", "generalisation", "scripted", "generalist"))
+CHAINS = (("table2", "table3", "table4", "figure8", "fidelity"),
+          ("best", "rewards", "generalisation", "scripted", "generalist"))
 """After ``pretrain``, two chains of entry points that share no cell (in each, later ones reuse
-earlier runs: ``fidelity``'s baselines are ``table4``'s sac-b and lt-sac-b), run side by side, one
-cell at a time each, to keep both cores busy without spawning worker pools."""
+earlier runs: ``fidelity``'s baselines are ``table4``'s sac-b and lt-sac-b; ``best`` needs only
+``pretrain``'s source), run side by side, one cell at a time each, to keep both cores busy without
+spawning worker pools; balanced by the entry points' timings of a suite run."""
 assert sorted(sum(CHAINS, ("pretrain",))) == sorted(e[0] for e in ENTRY_POINTS)
 
 
