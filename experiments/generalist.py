@@ -184,7 +184,13 @@ def cells(quick: bool = False) -> list[Cell]:
                  env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
                  + PROXIMITY + (("collision_reward", -30.0),), config=(("total_steps", 2 * STEPS),),
                  label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, collision -30, 500 k steps")]
+                       "penalty, collision -30, 500 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-wide-300k", "random",
+                 "sac", env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
+                 + PROXIMITY + (("collision_reward", -30.0),),
+                 config=(("total_steps", 300_000), ("hidden", (128, 128))),
+                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
+                       "penalty, collision -30, 128 x 2, 300 k steps")]
     return [grid[5]] if quick else grid
 
 
