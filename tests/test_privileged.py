@@ -49,6 +49,7 @@ class HiddenContext(ProbeEnv):
         return self._state(jax.random.fold_in(key, 1), c * action[0], jnp.ones(()))
 
 
+@pytest.mark.slow
 def test_the_privileged_critic_learns_a_value_the_actor_cannot_see():
     config = make_config(hidden=(32, 32), num_envs=8, batch_size=128, buffer_size=4096,
                          learning_starts=256, chunk_iterations=250, total_steps=256 + 8 * 1500)
