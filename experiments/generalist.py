@@ -45,11 +45,14 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   -0.2 per step at contact with any obstacle, 0 from 0.3 m of clearance on) on the same 500 k
   cell; its tests keep it (a reward term changes no success);
 - the randomisation of the tests in training for 500 k steps, with the last action in the input,
-  the critics seeing the path and the drawn fidelity, and the proximity penalty.
+  the critics seeing the path and the drawn fidelity, and the proximity penalty; the same with
+  collision -30 (the price that lifted (f) in ``experiments.recipe``), and that with 128 x 2
+  networks for 300 k steps (about the same wall-clock).
 
 Inputs: the observation always carries the previous executed (v, w).
 
     python -m experiments.generalist [--quick]
+    python -m experiments.generalist --only NAME,...   # those cells; the tables' other rows kept
 """
 from __future__ import annotations
 

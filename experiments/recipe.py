@@ -24,7 +24,7 @@ after every chunk:
 - where (f) levels off: the ``proximity`` preset for ``LONG_STEPS``, alone, with the learning rate
   decayed to 10%, with the movers' positions and velocities in the policy's input (the oracle
   inputs of ``envs.config``: no robot has them), with collision -30 (and that on (c) and (a) for
-  ``STEPS``).
+  ``STEPS``), and on top of collision -30: collision -50, 128 x 2 networks, a batch of 512.
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -38,6 +38,7 @@ ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh proc
 one cell compiled or allocated outlives it.
 
     python -m experiments.recipe [--quick]   # full: 60 cells, ~3 h on 2 cores, one at a time
+    python -m experiments.recipe --only proximity-400k-collision-50   # one variant's cells
 """
 from __future__ import annotations
 
