@@ -9,7 +9,8 @@ in about a third of the compile time, slower code that the tests' short runs do 
 set in ``XLA_FLAGS`` before JAX is imported, because XLA reads the flags once, when its CPU
 backend starts.
 
-Also NumPy float64 reference implementations (scene signed distance, mover scripts) written from
+Also NumPy float64 reference implementations (an MLP with optional LayerNorm, scene signed
+distance, mover scripts), the scene and mover ones written from
 ``envs/data/scenarios.json``'s format, independently of ``envs``: tests compare against them.
 """
 from __future__ import annotations
@@ -30,8 +31,7 @@ from brax.envs.base import Env, State  # noqa: E402
 
 import envs  # noqa: E402
 from envs.scenarios import load_specs  # noqa: E402
-from lt_sac.config import make_config  # noqa: E402
-from lt_sac.trainer import make_trainer  # noqa: E402
+from lt_sac.nn import LN_EPS  # noqa: E402
 
 
 class ProbeEnv(Env):
@@ -138,21 +138,19 @@ TINY = dict(hidden=(16, 16), num_envs=4, chunk_iterations=20, batch_size=32, buf
 """A tiny learner on (a): 16-wide networks, 4 envs, 16 prefill iterations, chunks of 20."""
 
 
-@pytest.fixture(scope="session")
-def normed_run():
-    """A sac run on (a) with layer norm in actor and critics and observation statistics
-    (``TINY``, one chunk): (config, trainer, hyper, state after init, state after the chunk),
-    shared by the normalisation and the recipe tests (one compile of init and chunk)."""
-    config = make_config("fast", total_steps=64 + 80, layer_norm="both", obs_norm=True, **TINY)
-    trainer = make_trainer(config)
-    hyper = config.hyper()
-    start = jax.jit(trainer.init)(jax.random.PRNGKey(0), hyper)
-    end, _ = jax.jit(trainer.chunk)(start, hyper)
-    return SimpleNamespace(config=config, trainer=trainer, hyper=hyper,
-                           start=jax.device_get(start), end=jax.device_get(end))
-
-
 # ------------------------------------------------------------------ NumPy float64 references
+def numpy_mlp(params, x, layer_norm):
+    """Float64 reference: Linear -> (LayerNorm) -> ReLU per hidden layer, Linear at the end."""
+    x = np.asarray(x, np.float64)
+    for i, layer in enumerate(params):
+        x = x @ np.asarray(layer["w"], np.float64) + np.asarray(layer["b"], np.float64)
+        if i < len(params) - 1:
+            if layer_norm:
+                x = (x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + LN_EPS)
+            x = np.maximum(x, 0.0)
+    return x
+
+
 def ref_static_sdf(spec: dict, x, y, half: float = 3.0) -> np.ndarray:
     """Distance from points to the nearest wall, static circle or static box (negative inside a
     shape), from a scenarios.json spec (box = [x, y, width, height, yaw_deg])."""

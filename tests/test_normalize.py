@@ -2,7 +2,11 @@
 the normalisation against the NumPy formula a robot-side controller uses, and in the trainer: the
 statistics fold in exactly the observations acted on, every network carries them (so the actor
 acts on raw observations wherever it is applied, the statistics as they are), training with them
-is invariant to shifted observations, and checkpoints hold them."""
+is invariant to shifted observations, and checkpoints hold them; in transfer, a pretrained
+source keeps its own statistics and layer norms (loaded, acting frozen, fine-tuned)."""
+import json
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,9 +17,23 @@ from lt_sac.checkpoint import load_checkpoint, save_checkpoint
 from lt_sac.config import make_config
 from lt_sac.normalize import CLIP, VAR_EPS, RunningStats, init_stats, normalize, update_stats
 from lt_sac.policy import deterministic_action
+from lt_sac.runfolder import CHECKPOINT, CONFIG, load_pretrained
 from lt_sac.trainer import make_trainer, policy_params
-from conftest import TINY, ProbeEnv
+from conftest import TINY, ProbeEnv, numpy_mlp
 
+
+@pytest.fixture(scope="module")
+def normed_run():
+    """A sac run on (a) with layer norm in actor and critics and observation statistics
+    (``TINY``, one chunk): (config, trainer, hyper, state after init, state after the chunk),
+    shared by the statistics and the transfer tests below (one compile of init and chunk)."""
+    config = make_config("fast", total_steps=64 + 80, layer_norm="both", obs_norm=True, **TINY)
+    trainer = make_trainer(config)
+    hyper = config.hyper()
+    start = jax.jit(trainer.init)(jax.random.PRNGKey(0), hyper)
+    end, _ = jax.jit(trainer.chunk)(start, hyper)
+    return SimpleNamespace(config=config, trainer=trainer, hyper=hyper,
+                           start=jax.device_get(start), end=jax.device_get(end))
 
 
 def numpy_normalize(mean, var, obs):
@@ -146,3 +164,69 @@ def test_checkpoints_hold_the_statistics(normed_run, tmp_path):
     loaded, _ = load_checkpoint(tmp_path / "c.npz", state)
     for a, b in zip(loaded.obs_stats, state.obs_stats):
         np.testing.assert_array_equal(a, b)
+
+
+# ---------------------------------------------------------------------------------- transfer
+@pytest.fixture(scope="module")
+def normed_source(normed_run, tmp_path_factory):
+    """``normed_run`` saved as a run folder of one seed (so its statistics are not the
+    prefill's alone): (folder, the saved state, leading seed axis)."""
+    run_dir = tmp_path_factory.mktemp("src-normed")
+    state = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], normed_run.end)
+    save_checkpoint(run_dir / CHECKPOINT, state, {"chunk": 1, "env_steps": 144})
+    (run_dir / CONFIG).write_text(json.dumps({"config": normed_run.config.to_dict(), "sweep": {},
+                                              "runs": [{"seed": 0}]}))
+    return run_dir, state
+
+
+def _target(algo, source, **kw):
+    return make_config("fast", algo=algo, scenario="b", pretrained=str(source),
+                       total_steps=64 + 80, **{**TINY, **kw})
+
+
+def test_a_loaded_source_carries_its_layer_norm_and_its_statistics(normed_source):
+    run_dir, state = normed_source
+    pre = load_pretrained(run_dir)
+    assert ["norm" in layer for layer in pre.actor] == [True, True, False]
+    assert ["norm" in layer for layer in pre.critic] == [True, True, False]
+    for field in ("mean", "var", "count"):
+        saved = getattr(state.obs_stats, field)[0]
+        np.testing.assert_array_equal(getattr(pre.actor[0]["input_norm"], field), saved)
+        np.testing.assert_array_equal(getattr(pre.critic[0]["input_norm"], field),
+                                      np.stack([saved, saved]))
+
+
+def test_the_frozen_source_acts_on_raw_observations_with_its_own_statistics(normed_source):
+    """zero-shot acts with the source's actor exactly as the source acted: its statistics on the
+    raw observation, then its layer-normalised network (a float64 NumPy reference)."""
+    run_dir, state = normed_source
+    config = _target("zero-shot", run_dir)
+    trainer = make_trainer(config)
+    obs = jax.jit(jax.vmap(trainer.env.reset))(jax.random.split(jax.random.PRNGKey(4), 16)).obs
+    params = trainer.agent.init(jax.random.PRNGKey(1))
+    got = trainer.agent.act(params, obs, config.hyper())
+    actor = jax.tree_util.tree_map(lambda x: x[0], state.params.actor)
+    stats = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
+    x = np.asarray(normalize(stats, obs))
+    mean = numpy_mlp(actor, x, True)[:, :2]
+    np.testing.assert_allclose(got, np.tanh(mean), atol=1e-5)
+    assert not np.allclose(got, np.tanh(numpy_mlp(actor, np.asarray(obs), True)[:, :2]), atol=1e-2)
+
+
+@pytest.mark.slow
+def test_fine_tuning_trains_the_source_networks_and_keeps_their_statistics(normed_source):
+    run_dir, state = normed_source
+    config = _target("ft-sac", run_dir)
+    trainer = make_trainer(config)
+    hyper = config.hyper()
+    start = jax.jit(trainer.init)(jax.random.PRNGKey(1), hyper)
+    end, _ = jax.jit(trainer.chunk)(start, hyper)
+    saved = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
+    twins = jax.tree_util.tree_map(lambda x: np.stack([x, x]), saved)
+    for net, want in ((end.params.actor, saved), (end.params.critic, twins)):
+        assert ["norm" in layer for layer in net] == [True, True, False]
+        for a, b in zip(net[0]["input_norm"], want):
+            np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(end.params.actor[0]["w"], start.params.actor[0]["w"])
+    assert not np.array_equal(end.params.critic[0]["w"], start.params.critic[0]["w"])
+    assert end.obs_stats is None  # the target keeps no statistics of its own

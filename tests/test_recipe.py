@@ -1,8 +1,8 @@
 """The learner options of the recipe (README, "Recipe"): layer normalisation carried by the
-networks' parameters, the delayed actor step under vmap, their validation, and how a transfer run
-treats a source trained with layer normalisation and observation statistics."""
+networks' parameters, the delayed actor step under vmap, CrossQ, their validation, the presets, and
+the recipe table's readings and ``--only`` (how a transfer run treats a source trained with
+observation statistics is in test_normalize.py, beside the run it uses)."""
 import dataclasses
-import json
 import re
 
 import jax
@@ -14,29 +14,15 @@ import envs
 from experiments import recipe
 from experiments.common import FULL, read_table, write_table
 from experiments.recipe import annotate
-from lt_sac.checkpoint import save_checkpoint
 from lt_sac.config import PRESET_ENV, PRESETS, TrainConfig, make_config
-from lt_sac.nn import (BRN_EPS, BRN_MOMENTUM, LN_EPS, BatchRenorm, LayerNorm, batch_renorm,
-                       mlp_apply, mlp_init)
-from lt_sac.normalize import normalize
-from lt_sac.runfolder import CHECKPOINT, CONFIG, load_pretrained, write_json, write_metrics
+from lt_sac.nn import (BRN_EPS, BRN_MOMENTUM, BatchRenorm, LayerNorm, batch_renorm, mlp_apply,
+                       mlp_init)
+from lt_sac.runfolder import write_json, write_metrics
 from lt_sac.sac import critic_apply_train, gaussian_agent, sac_init, sac_update
 from lt_sac.trainer import make_trainer
-from conftest import TINY, Bandit
+from conftest import Bandit, numpy_mlp
 
 SIZES = (5, 16, 16, 3)
-
-
-def numpy_mlp(params, x, layer_norm):
-    """Float64 reference: Linear -> (LayerNorm) -> ReLU per hidden layer, Linear at the end."""
-    x = np.asarray(x, np.float64)
-    for i, layer in enumerate(params):
-        x = x @ np.asarray(layer["w"], np.float64) + np.asarray(layer["b"], np.float64)
-        if i < len(params) - 1:
-            if layer_norm:
-                x = (x - x.mean(-1, keepdims=True)) / np.sqrt(x.var(-1, keepdims=True) + LN_EPS)
-            x = np.maximum(x, 0.0)
-    return x
 
 
 def test_layer_norm_marks_the_hidden_layers_and_keeps_the_leaves():
@@ -129,72 +115,6 @@ def test_the_actor_steps_on_every_kth_update_under_vmap(per_iteration, every, it
     # The gate's predicate is the update's place in the chunk, not batched over the seeds: under
     # vmap it stays a branch (a batched predicate would become a select running both).
     assert ("cond" in str(jax.make_jaxpr(run)(keys, hyper))) == (every > 1)
-
-
-# ---------------------------------------------------------------------------------- transfer
-@pytest.fixture(scope="module")
-def normed_source(normed_run, tmp_path_factory):
-    """``normed_run`` saved as a run folder of one seed (so its statistics are not the
-    prefill's alone): (folder, the saved state, leading seed axis)."""
-    run_dir = tmp_path_factory.mktemp("src-normed")
-    state = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], normed_run.end)
-    save_checkpoint(run_dir / CHECKPOINT, state, {"chunk": 1, "env_steps": 144})
-    (run_dir / CONFIG).write_text(json.dumps({"config": normed_run.config.to_dict(), "sweep": {},
-                                              "runs": [{"seed": 0}]}))
-    return run_dir, state
-
-
-def _target(algo, source, **kw):
-    return make_config("fast", algo=algo, scenario="b", pretrained=str(source),
-                       total_steps=64 + 80, **{**TINY, **kw})
-
-
-def test_a_loaded_source_carries_its_layer_norm_and_its_statistics(normed_source):
-    run_dir, state = normed_source
-    pre = load_pretrained(run_dir)
-    assert ["norm" in layer for layer in pre.actor] == [True, True, False]
-    assert ["norm" in layer for layer in pre.critic] == [True, True, False]
-    for field in ("mean", "var", "count"):
-        saved = getattr(state.obs_stats, field)[0]
-        np.testing.assert_array_equal(getattr(pre.actor[0]["input_norm"], field), saved)
-        np.testing.assert_array_equal(getattr(pre.critic[0]["input_norm"], field),
-                                      np.stack([saved, saved]))
-
-
-def test_the_frozen_source_acts_on_raw_observations_with_its_own_statistics(normed_source):
-    """zero-shot acts with the source's actor exactly as the source acted: its statistics on the
-    raw observation, then its layer-normalised network (a float64 NumPy reference)."""
-    run_dir, state = normed_source
-    config = _target("zero-shot", run_dir)
-    trainer = make_trainer(config)
-    obs = jax.jit(jax.vmap(trainer.env.reset))(jax.random.split(jax.random.PRNGKey(4), 16)).obs
-    params = trainer.agent.init(jax.random.PRNGKey(1))
-    got = trainer.agent.act(params, obs, config.hyper())
-    actor = jax.tree_util.tree_map(lambda x: x[0], state.params.actor)
-    stats = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
-    x = np.asarray(normalize(stats, obs))
-    mean = numpy_mlp(actor, x, True)[:, :2]
-    np.testing.assert_allclose(got, np.tanh(mean), atol=1e-5)
-    assert not np.allclose(got, np.tanh(numpy_mlp(actor, np.asarray(obs), True)[:, :2]), atol=1e-2)
-
-
-@pytest.mark.slow
-def test_fine_tuning_trains_the_source_networks_and_keeps_their_statistics(normed_source):
-    run_dir, state = normed_source
-    config = _target("ft-sac", run_dir)
-    trainer = make_trainer(config)
-    hyper = config.hyper()
-    start = jax.jit(trainer.init)(jax.random.PRNGKey(1), hyper)
-    end, _ = jax.jit(trainer.chunk)(start, hyper)
-    saved = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
-    twins = jax.tree_util.tree_map(lambda x: np.stack([x, x]), saved)
-    for net, want in ((end.params.actor, saved), (end.params.critic, twins)):
-        assert ["norm" in layer for layer in net] == [True, True, False]
-        for a, b in zip(net[0]["input_norm"], want):
-            np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(end.params.actor[0]["w"], start.params.actor[0]["w"])
-    assert not np.array_equal(end.params.critic[0]["w"], start.params.critic[0]["w"])
-    assert end.obs_stats is None  # the target keeps no statistics of its own
 
 
 # ------------------------------------------------------------------- the table's readings
