@@ -357,9 +357,10 @@ def replace_rows(stem: Path, rows: Sequence[dict[str, Any]], order: Sequence[str
                  key: str) -> list[dict[str, Any]]:
     """``rows`` and the rows of the table at ``stem`` (``read_table``) that they do not replace
     (by ``row[key]``), those whose key is in ``order`` only, in the order of ``order``."""
+    rank = {name: i for i, name in enumerate(order)}
     new = {r[key] for r in rows}
-    kept = [r for r in read_table(stem) if r[key] in order and r[key] not in new]
-    return sorted(kept + list(rows), key=lambda r: list(order).index(r[key]))
+    kept = [r for r in read_table(stem) if r[key] in rank and r[key] not in new]
+    return sorted(kept + list(rows), key=lambda r: rank[r[key]])
 
 
 def add_only(p: argparse.ArgumentParser, what: str) -> None:

@@ -165,11 +165,13 @@ COLUMNS = (("scenario", "arena", 0), ("label", "learner", 0), ("seeds", "seeds",
            ("updates", "updates", 0), ("load", "load before-after", 0))
 
 
-def cells(budget: Budget) -> list[Cell]:
-    """Every variant on every arena of ``ARENAS`` (the quick budget: ``QUICK_VARIANTS`` on (a),
-    its only arena of the three)."""
+def cells(budget: Budget, variants: Optional[Sequence[str]] = None) -> list[Cell]:
+    """Every variant (or those of ``variants``) on every arena of ``ARENAS`` it is measured on,
+    in the grid's order (the quick budget: ``QUICK_VARIANTS`` on (a), its only arena of the
+    three)."""
     arenas = [s for s in ARENAS if s in budget.scenarios]
     names = QUICK_VARIANTS if budget.quick else VARIANTS
+    names = [n for n in names if variants is None or n in variants]
     chunk = dict(budget.overrides).get("chunk_iterations", 500)
     out = []
     for s in arenas:
@@ -230,10 +232,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = p.parse_args(argv)
     budget, out, runs = setup(args)
     t0 = time.time()
-    grid = order = cells(budget)
+    order = cells(budget)
     if args.only:
         check_only(p, args.only, list(VARIANTS), out / NAME)
-        grid = [c for c in grid if c.name.split("-", 2)[2] in args.only]
+    grid = cells(budget, args.only)
     load_path = out / f"{NAME}_load.json"
     loads = json.loads(load_path.read_text()) if load_path.is_file() else {}
     trained = 0
