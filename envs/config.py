@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
+from typing import Optional, Union
 
 from envs import fidelity, observation, privileged, reward, scenarios, worlds
 
@@ -96,7 +96,9 @@ class EnvConfig:
     worlds: str = "open"
     """[O] families of the 'random' pool (envs.worlds): open, walls, rooms, deadends, movers, or
     several joined by ',' (layouts cycle through them)."""
-    difficulty: float = 0.5  # [O] in [0, 1]: gap widths, wall, trap and mover counts (envs.worlds)
+    difficulty: Union[float, tuple] = 0.5
+    """[O] in [0, 1]: gap widths, wall, trap and mover counts (envs.worlds); or a range (lo, hi)
+    from which each layout of the pool draws its own."""
     random_layouts: int = 32  # [O] size of the 'random' pool
     layout_seed: int = 0  # [O] NumPy seed of the 'random' pool
     weighted_scenes: bool = False
@@ -125,8 +127,7 @@ class EnvConfig:
                                  f"{', '.join(scenarios.NAMES)}, random, or several joined by ','")
         for name in self.world_families:
             _choice("worlds", name, worlds.NAMES)
-        if not 0 <= self.difficulty <= 1:
-            raise ValueError(f"difficulty = {self.difficulty} must be in [0, 1]")
+        worlds.difficulty_range(self.difficulty)
         _choice("observation", self.observation, observation.MODES)
         _choice("regions", self.regions, ("auto", "static", "dynamic"))
         _choice("reward", self.reward, reward.MODES)

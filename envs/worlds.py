@@ -15,6 +15,10 @@ are thin oriented boxes. Difficulty ``d`` sets, per family:
   that a goal-seeking policy drives into, plus round(3 d) circles;
 - ``movers``: round(2 + 4 d) movers on ping-pong, orbit and loop scripts (up to (f)'s six), faster
   with d, plus 2 - round(2 d) circles.
+
+The knob is one number for the whole pool, or a range (lo, hi) from which each layout draws its
+own ``d`` uniformly (a pool that spans easy and hard layouts); each layout records its ``d`` as
+``spec["difficulty"]``.
 """
 from __future__ import annotations
 
@@ -123,25 +127,37 @@ FAMILIES: dict[str, Callable[[np.random.Generator, float], dict]] = {
 NAMES = ("open",) + tuple(FAMILIES)
 
 
-def random_specs(n_layouts: int, families: Sequence[str], difficulty: float,
+def difficulty_range(difficulty: float | Sequence[float]) -> tuple[float, float]:
+    """(lo, hi) of a difficulty given as one number (lo = hi) or a range. Raises ValueError naming
+    a value outside [0, 1] or a range that is not (lo, hi) with lo <= hi."""
+    pair = (difficulty, difficulty) if np.isscalar(difficulty) else tuple(difficulty)
+    if len(pair) != 2 or not 0 <= pair[0] <= pair[1] <= 1:
+        raise ValueError(f"difficulty = {difficulty!r} must be a number in [0, 1] or a range "
+                         "(lo, hi) with 0 <= lo <= hi <= 1")
+    lo, hi = pair
+    return float(lo), float(hi)
+
+
+def random_specs(n_layouts: int, families: Sequence[str], difficulty: float | Sequence[float],
                  counts: tuple[int, int, int], seed: int, robot_radius: float, clearance: float,
                  max_tries: int = 100) -> list[dict]:
     """``n_layouts`` layouts with connected free space, layout i of family ``families[i %
-    len(families)]``; ``counts`` = (circles, boxes, movers) of an ``open`` layout. Raises
-    ValueError naming the family that found no connected layout in ``max_tries`` draws."""
+    len(families)]`` at ``difficulty`` (a number, or a range (lo, hi) that each layout draws its
+    own from); ``counts`` = (circles, boxes, movers) of an ``open`` layout. Raises ValueError
+    naming the family that found no connected layout in ``max_tries`` draws."""
     unknown = sorted(set(families) - set(NAMES))
     if unknown or not families:
         raise ValueError(f"world famil(ies) {unknown or families!r} unknown; allowed: {', '.join(NAMES)}")
-    if not 0 <= difficulty <= 1:
-        raise ValueError(f"difficulty = {difficulty} must be in [0, 1]")
+    lo, hi = difficulty_range(difficulty)
     rng = np.random.default_rng(seed)
     specs = []
     for i in range(n_layouts):
         family = families[i % len(families)]
+        d = lo if lo == hi else float(rng.uniform(lo, hi))  # one number: no draw, as it always was
         for _ in range(max_tries):
-            spec = random_spec(rng, *counts) if family == "open" else FAMILIES[family](rng, difficulty)
+            spec = random_spec(rng, *counts) if family == "open" else FAMILIES[family](rng, d)
             if is_connected(build_scene(spec, slots_of([spec])), robot_radius, clearance):
-                specs.append(spec)
+                specs.append({**spec, "difficulty": d})
                 break
         else:
             raise ValueError(f"no connected {family} layout (counts {counts}, difficulty "

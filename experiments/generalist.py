@@ -3,8 +3,9 @@ on procedural pools (``envs.worlds``), with and without a learnability curriculu
 (``lt_sac.curriculum``) and per-episode domain randomisation (``envs.fidelity``), then tested
 without further training (``lt_sac.pool_evaluation``):
 
-- on a held-out pool of every family (``layout_seed`` 1000, never a training seed; the arenas
-  (a)-(f) are in no training pool), randomisation off and on: success and CVaR-10% over layouts;
+- on a held-out pool of every family (``layout_seed`` 1000, never a training seed, at difficulty
+  0.5 whatever the cell trained on; the arenas (a)-(f) are in no training pool), randomisation
+  off and on: success and CVaR-10% over layouts;
 - zero-shot on each of (a)-(f), randomisation off and on;
 - which imperfection costs most: the policies on (c) and (f) with each option of the
   randomisation alone, at the top of its range.
@@ -46,8 +47,10 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   cell; its tests keep it (a reward term changes no success);
 - the randomisation of the tests in training for 500 k steps, with the last action in the input,
   the critics seeing the path and the drawn fidelity, and the proximity penalty; the same with
-  collision -30 (the price that lifted (f) in ``experiments.recipe``), and that with 128 x 2
-  networks for 300 k steps (about the same wall-clock).
+  collision -30 (the price that lifted (f) in ``experiments.recipe``), that with 128 x 2
+  networks for 300 k steps (about the same wall-clock), and that with each training layout's
+  difficulty drawn from [0.5, 1] (``HARDER``: the movers of (e) and (f) in number and speed),
+  and that with the last 2 scans in the policy's input (where the movers go).
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -78,6 +81,8 @@ from lt_sac.sweep import Sweep, enable_cache
 STEPS = 250_000
 LAYOUTS = 40
 HELD_OUT_SEED = 1000
+HELD_OUT_DIFFICULTY = 0.5
+"""The held-out pool's difficulty (``EnvConfig``'s default) whatever a cell trained on."""
 MIXED = ",".join(FAMILIES)
 RANDOMIZE = (("lidar_noise", 0.0, 0.02), ("dropout", 0.0, 0.05), ("latency", 0, 1),
              ("motor_noise", 0.0, 0.1), ("coupling", 0.0, 1.0))
@@ -85,6 +90,10 @@ RANDOMIZE = (("lidar_noise", 0.0, 0.02), ("dropout", 0.0, 0.05), ("latency", 0, 
 one step of latency, motor noise up to 10%, wheel coupling of any strength."""
 ALONE = tuple((name, ((name, hi, hi),)) for name, _, hi in RANDOMIZE)
 """Each imperfection alone at the top of its range, for the sensitivity table."""
+
+HARDER = (0.5, 1.0)
+"""A training pool whose layouts each draw their difficulty from [0.5, 1]: up to (f)'s six movers
+at up to 0.22 m/s, and gaps down to (c)'s; the held-out pool stays at 0.5."""
 
 LONG = (("total_steps", 1_000_000), ("lr_end", 0.1))
 """The one training command of the issue's target (about 10 minutes on 2 cores): 4x the steps,
@@ -193,7 +202,20 @@ def cells(quick: bool = False) -> list[Cell]:
                  + PROXIMITY + (("collision_reward", -30.0),),
                  config=(("total_steps", 300_000), ("hidden", (128, 128))),
                  label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, collision -30, 128 x 2, 300 k steps")]
+                       "penalty, collision -30, 128 x 2, 300 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-hard-500k", "random",
+                 "sac", env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
+                 + PROXIMITY + (("collision_reward", -30.0), ("difficulty", HARDER)),
+                 config=(("total_steps", 2 * STEPS),),
+                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
+                       "penalty, collision -30, difficulty 0.5-1 per layout, 500 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-history2-500k",
+                 "random", "sac", env=mixed + dr + actions + geo
+                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
+                 + (("collision_reward", -30.0), ("history", 2)),
+                 config=(("total_steps", 2 * STEPS),),
+                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
+                       "penalty, collision -30, the last 2 scans, 500 k steps")]
     return [grid[5]] if quick else grid
 
 
@@ -219,7 +241,8 @@ def tests(budget: Budget, quick: bool, undo: tuple = ()) -> list[tuple[str, str,
     ``undo`` (``unshaped``) first (quick: both held-out pools, the first arena with DR off, one
     imperfection alone: each table gets a column)."""
     layouts = dict(budget.env).get("random_layouts", LAYOUTS)
-    held = (("worlds", MIXED), ("layout_seed", HELD_OUT_SEED), ("random_layouts", layouts))
+    held = (("worlds", MIXED), ("layout_seed", HELD_OUT_SEED), ("random_layouts", layouts),
+            ("difficulty", HELD_OUT_DIFFICULTY))
     per_arena = 4 if quick else 100
     per_layout = 2 if quick else 10
     off, on = (("randomize", ()),), (("randomize", RANDOMIZE),)  # replacing the run's own

@@ -230,6 +230,16 @@ def test_a_cell_trained_with_wheel_coupling_meets_each_tests_own_randomisation()
             assert tested.ranges[COUPLING] == drawn.get("coupling", (0.0, 0.0)), name
 
 
+def test_a_cell_trained_on_harder_layouts_is_held_out_on_the_pool_of_every_other_cell():
+    harder = [c for c in generalist.cells() if "difficulty" in dict(c.env)]
+    assert harder and all(dict(c.env)["difficulty"] != generalist.HELD_OUT_DIFFICULTY for c in harder)
+    for c in harder:
+        for name, scenario, env, _ in generalist.tests(generalist.FULL, False, generalist.unshaped(c)):
+            tested = EnvConfig(scenario=scenario, **dict(tuple(c.env) + tuple(env)))
+            if name.startswith("held-out"):
+                assert tested.difficulty == generalist.HELD_OUT_DIFFICULTY == EnvConfig().difficulty
+
+
 @pytest.mark.slow
 def test_a_robot_standing_still_is_hit_only_by_movers():
     f = scripted.scripted_success("f", 200, controller=scripted.stand_still, seconds=scripted.STILL_S)

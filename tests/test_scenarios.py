@@ -1,6 +1,7 @@
 """Scenarios: connected free space, valid episode starts/goals over many vmapped resets, mover
 scripts against the scenarios.json text, and the fixed-start option."""
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -296,6 +297,24 @@ def test_harder_worlds_hold_more_traps_and_movers():
     assert count("movers", 0.0, "movers") == [2] * 6 and count("movers", 1.0, "movers") == [6] * 6
 
 
+def test_a_difficulty_range_gives_each_layout_its_own_draw():
+    layouts = worlds.random_specs(12, ("movers",), (0.0, 1.0), (0, 0, 0), seed=5,
+                                  robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    drawn = np.array([s["difficulty"] for s in layouts])
+    assert drawn.min() >= 0 and drawn.max() <= 1 and len(np.unique(drawn)) == 12
+    assert [len(s["dynamic"]) for s in layouts] == [int(round(2 + 4 * d)) for d in drawn]
+    assert len({len(s["dynamic"]) for s in layouts}) >= 3
+    hard = worlds.random_specs(6, ("walls",), (0.9, 1.0), (0, 0, 0), seed=3,
+                               robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    gaps = np.concatenate([_wall_gaps(s) for s in hard])
+    assert gaps.min() >= 0.40 - 1e-9 and gaps.max() <= 0.55 + 1e-9
+    one = worlds.random_specs(4, ("walls", "movers"), 0.3, (0, 0, 0), seed=3,
+                              robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    assert one == worlds.random_specs(4, ("walls", "movers"), (0.3, 0.3), (0, 0, 0), seed=3,
+                                      robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
+    assert {s["difficulty"] for s in one} == {0.3}
+
+
 def test_a_mixed_pool_cycles_families_and_a_held_out_seed_shares_no_layout():
     train = envs.make("random", worlds="walls,rooms,movers", random_layouts=6, episode_pairs=4)
     held = envs.make("random", worlds="walls,rooms,movers", random_layouts=6, layout_seed=1000,
@@ -307,5 +326,6 @@ def test_a_mixed_pool_cycles_families_and_a_held_out_seed_shares_no_layout():
 def test_bad_world_options_raise_naming_them():
     with pytest.raises(ValueError, match="worlds 'maze' is unknown; allowed: open, walls"):
         envs.make("random", worlds="walls,maze")
-    with pytest.raises(ValueError, match="difficulty = 1.5 must be in"):
-        envs.make("random", difficulty=1.5)
+    for bad in (1.5, (0.8, 0.2), (0.0, 1.5), (0.1, 0.2, 0.3)):
+        with pytest.raises(ValueError, match=re.escape(f"difficulty = {bad!r} must be a number in")):
+            envs.make("random", difficulty=bad)
