@@ -99,6 +99,9 @@ class EnvConfig:
     difficulty: Union[float, tuple] = 0.5
     """[O] in [0, 1]: gap widths, wall, trap and mover counts (envs.worlds); or a range (lo, hi)
     from which each layout of the pool draws its own."""
+    family_difficulty: tuple = ()
+    """[O] ((family, difficulty), ...): those families' own difficulty (a number or a range) instead
+    of ``difficulty``'s, e.g. (("movers", 1.0),)."""
     random_layouts: int = 32  # [O] size of the 'random' pool
     layout_seed: int = 0  # [O] NumPy seed of the 'random' pool
     weighted_scenes: bool = False
@@ -127,7 +130,7 @@ class EnvConfig:
                                  f"{', '.join(scenarios.NAMES)}, random, or several joined by ','")
         for name in self.world_families:
             _choice("worlds", name, worlds.NAMES)
-        worlds.difficulty_range(self.difficulty)
+        worlds.family_ranges(self.difficulty, self.family_difficulty)
         _choice("observation", self.observation, observation.MODES)
         _choice("regions", self.regions, ("auto", "static", "dynamic"))
         _choice("reward", self.reward, reward.MODES)

@@ -80,7 +80,8 @@ class NavEnv(Env):
             if name == "random":
                 specs += random_specs(cfg.random_layouts, cfg.world_families, cfg.difficulty,
                                       (cfg.random_circles, cfg.random_boxes, cfg.random_movers),
-                                      cfg.layout_seed, cfg.robot_radius, cfg.start_clearance)
+                                      cfg.layout_seed, cfg.robot_radius, cfg.start_clearance,
+                                      per_family=cfg.family_difficulty)
             else:
                 specs.append(all_specs[name])
         self.specs = specs

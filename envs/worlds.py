@@ -17,12 +17,13 @@ are thin oriented boxes. Difficulty ``d`` sets, per family:
   with d, plus 2 - round(2 d) circles.
 
 The knob is one number for the whole pool, or a range (lo, hi) from which each layout draws its
-own ``d`` uniformly (a pool that spans easy and hard layouts); each layout records its ``d`` as
-``spec["difficulty"]``.
+own ``d`` uniformly (a pool that spans easy and hard layouts); a family may have its own (e.g.
+the movers at 1, the rest at 0.5). Each layout records its ``d`` as ``spec["difficulty"]`` (None
+for ``open``).
 """
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -138,22 +139,38 @@ def difficulty_range(difficulty: float | Sequence[float]) -> tuple[float, float]
     return float(lo), float(hi)
 
 
+def family_ranges(difficulty: float | Sequence[float],
+                  per_family: Sequence[tuple[str, Any]] = ()) -> dict[str, tuple[float, float]]:
+    """(lo, hi) of every family with a knob: ``difficulty``'s, or the family's own from
+    ``per_family`` ((family, number or range), ...). Raises ValueError naming a bad entry."""
+    ranges = dict.fromkeys(FAMILIES, difficulty_range(difficulty))
+    for entry in per_family:
+        if len(entry) != 2 or entry[0] not in FAMILIES:
+            raise ValueError(f"family_difficulty entry {entry!r} must be (family, difficulty) with "
+                             f"family one of {', '.join(FAMILIES)}")
+        ranges[entry[0]] = difficulty_range(entry[1])
+    return ranges
+
+
 def random_specs(n_layouts: int, families: Sequence[str], difficulty: float | Sequence[float],
                  counts: tuple[int, int, int], seed: int, robot_radius: float, clearance: float,
-                 max_tries: int = 100) -> list[dict]:
+                 max_tries: int = 100, per_family: Sequence[tuple[str, Any]] = ()) -> list[dict]:
     """``n_layouts`` layouts with connected free space, layout i of family ``families[i %
     len(families)]`` at ``difficulty`` (a number, or a range (lo, hi) that each layout draws its
-    own from); ``counts`` = (circles, boxes, movers) of an ``open`` layout. Raises ValueError
-    naming the family that found no connected layout in ``max_tries`` draws."""
+    own from; ``per_family``: some families' own, as ``family_ranges``); ``counts`` = (circles,
+    boxes, movers) of an ``open`` layout. Raises ValueError naming the family that found no
+    connected layout in ``max_tries`` draws."""
     unknown = sorted(set(families) - set(NAMES))
     if unknown or not families:
         raise ValueError(f"world famil(ies) {unknown or families!r} unknown; allowed: {', '.join(NAMES)}")
-    lo, hi = difficulty_range(difficulty)
+    ranges = family_ranges(difficulty, per_family)
     rng = np.random.default_rng(seed)
     specs = []
     for i in range(n_layouts):
         family = families[i % len(families)]
-        d = lo if lo == hi else float(rng.uniform(lo, hi))  # one number: no draw, as it always was
+        span = ranges.get(family)  # None: open, whose knob is the counts
+        # one number: no draw, so a pool of one difficulty is the pool it always was
+        d = None if span is None else span[0] if span[0] == span[1] else float(rng.uniform(*span))
         for _ in range(max_tries):
             spec = random_spec(rng, *counts) if family == "open" else FAMILIES[family](rng, d)
             if is_connected(build_scene(spec, slots_of([spec])), robot_radius, clearance):
@@ -161,5 +178,5 @@ def random_specs(n_layouts: int, families: Sequence[str], difficulty: float | Se
                 break
         else:
             raise ValueError(f"no connected {family} layout (counts {counts}, difficulty "
-                             f"{difficulty}) in {max_tries} tries; use fewer obstacles")
+                             f"{span}) in {max_tries} tries; use fewer obstacles")
     return specs

@@ -50,7 +50,12 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   collision -30 (the price that lifted (f) in ``experiments.recipe``), that with 128 x 2
   networks for 300 k steps (about the same wall-clock), and that with each training layout's
   difficulty drawn from [0.5, 1] (``HARDER``: the movers of (e) and (f) in number and speed),
-  and that with the last 2 scans in the policy's input (where the movers go).
+  and that with the last 2 scans in the policy's input (where the movers go); and, as a
+  diagnostic of (f), that cell's learner on the ``movers`` family alone at difficulty 1 (six
+  movers, up to 0.22 m/s, no walls: does a pool of (f)-like layouts teach (f)?), and the mixed
+  pool with only its movers family at difficulty 1 (``family_difficulty``), and with three of
+  every seven layouts of that family (``MOVERS_3X``), for 500 k and for 700 k steps (the
+  target's 10 minutes).
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -82,8 +87,11 @@ STEPS = 250_000
 LAYOUTS = 40
 HELD_OUT_SEED = 1000
 HELD_OUT_DIFFICULTY = 0.5
-"""The held-out pool's difficulty (``EnvConfig``'s default) whatever a cell trained on."""
+"""The held-out pool's difficulty (``EnvConfig``'s default), every family's, whatever a cell
+trained on."""
 MIXED = ",".join(FAMILIES)
+MOVERS_3X = MIXED + ",movers,movers"
+"""Every family, with three movers layouts in every seven (layouts cycle through the list)."""
 RANDOMIZE = (("lidar_noise", 0.0, 0.02), ("dropout", 0.0, 0.05), ("latency", 0, 1),
              ("motor_noise", 0.0, 0.1), ("coupling", 0.0, 1.0))
 """The randomisation of the issue's target: LiDAR noise up to 0.02 m, up to 5% dropouts, up to
@@ -215,7 +223,34 @@ def cells(quick: bool = False) -> list[Cell]:
                  + (("collision_reward", -30.0), ("history", 2)),
                  config=(("total_steps", 2 * STEPS),),
                  label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, collision -30, the last 2 scans, 500 k steps")]
+                       "penalty, collision -30, the last 2 scans, 500 k steps"),
+            Cell("generalist-movers-hard-dr-critic-path-fidelity-proximity-collision-30-500k",
+                 "random", "sac", env=(("worlds", "movers"), ("difficulty", 1.0)) + dr + actions
+                 + geo + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
+                 + (("collision_reward", -30.0),), config=(("total_steps", 2 * STEPS),),
+                 label="movers only at difficulty 1, DR, last action, geodesic, critics see path + "
+                       "fidelity, proximity penalty, collision -30, 500 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-hard-500k",
+                 "random", "sac", env=mixed + dr + actions + geo
+                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
+                 + (("collision_reward", -30.0), ("family_difficulty", (("movers", 1.0),))),
+                 config=(("total_steps", 2 * STEPS),),
+                 label="mixed, the movers at difficulty 1, DR, last action, geodesic, critics see "
+                       "path + fidelity, proximity penalty, collision -30, 500 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-3x-hard-500k",
+                 "random", "sac", env=(("worlds", MOVERS_3X),) + dr + actions + geo
+                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
+                 + (("collision_reward", -30.0), ("family_difficulty", (("movers", 1.0),))),
+                 config=(("total_steps", 2 * STEPS),),
+                 label="mixed, 3 of 7 layouts movers at difficulty 1, DR, last action, geodesic, "
+                       "critics see path + fidelity, proximity penalty, collision -30, 500 k steps"),
+            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-3x-hard-700k",
+                 "random", "sac", env=(("worlds", MOVERS_3X),) + dr + actions + geo
+                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
+                 + (("collision_reward", -30.0), ("family_difficulty", (("movers", 1.0),))),
+                 config=(("total_steps", 700_000),),
+                 label="mixed, 3 of 7 layouts movers at difficulty 1, DR, last action, geodesic, "
+                       "critics see path + fidelity, proximity penalty, collision -30, 700 k steps")]
     return [grid[5]] if quick else grid
 
 
@@ -242,7 +277,7 @@ def tests(budget: Budget, quick: bool, undo: tuple = ()) -> list[tuple[str, str,
     imperfection alone: each table gets a column)."""
     layouts = dict(budget.env).get("random_layouts", LAYOUTS)
     held = (("worlds", MIXED), ("layout_seed", HELD_OUT_SEED), ("random_layouts", layouts),
-            ("difficulty", HELD_OUT_DIFFICULTY))
+            ("difficulty", HELD_OUT_DIFFICULTY), ("family_difficulty", ()))
     per_arena = 4 if quick else 100
     per_layout = 2 if quick else 10
     off, on = (("randomize", ()),), (("randomize", RANDOMIZE),)  # replacing the run's own

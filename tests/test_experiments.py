@@ -231,13 +231,14 @@ def test_a_cell_trained_with_wheel_coupling_meets_each_tests_own_randomisation()
 
 
 def test_a_cell_trained_on_harder_layouts_is_held_out_on_the_pool_of_every_other_cell():
-    harder = [c for c in generalist.cells() if "difficulty" in dict(c.env)]
-    assert harder and all(dict(c.env)["difficulty"] != generalist.HELD_OUT_DIFFICULTY for c in harder)
+    harder = [c for c in generalist.cells() if {"difficulty", "family_difficulty"} & set(dict(c.env))]
+    assert {"difficulty", "family_difficulty"} <= set().union(*(dict(c.env) for c in harder))
     for c in harder:
         for name, scenario, env, _ in generalist.tests(generalist.FULL, False, generalist.unshaped(c)):
             tested = EnvConfig(scenario=scenario, **dict(tuple(c.env) + tuple(env)))
             if name.startswith("held-out"):
                 assert tested.difficulty == generalist.HELD_OUT_DIFFICULTY == EnvConfig().difficulty
+                assert tested.family_difficulty == ()
 
 
 @pytest.mark.slow

@@ -313,6 +313,12 @@ def test_a_difficulty_range_gives_each_layout_its_own_draw():
     assert one == worlds.random_specs(4, ("walls", "movers"), (0.3, 0.3), (0, 0, 0), seed=3,
                                       robot_radius=ROBOT_RADIUS, clearance=CLEARANCE)
     assert {s["difficulty"] for s in one} == {0.3}
+    own = worlds.random_specs(8, ("walls", "movers", "open"), 0.0, (1, 1, 1), seed=3,
+                              robot_radius=ROBOT_RADIUS, clearance=CLEARANCE,
+                              per_family=(("movers", 1.0),))
+    assert [s["difficulty"] for s in own] == [0.0, 1.0, None] * 2 + [0.0, 1.0]
+    assert [len(s["dynamic"]) for s in own if s["description"] == "movers"] == [6] * 3
+    assert max(len(s["static"]["boxes"]) for s in own if s["description"] == "walls") <= 3
 
 
 def test_a_mixed_pool_cycles_families_and_a_held_out_seed_shares_no_layout():
@@ -329,3 +335,8 @@ def test_bad_world_options_raise_naming_them():
     for bad in (1.5, (0.8, 0.2), (0.0, 1.5), (0.1, 0.2, 0.3)):
         with pytest.raises(ValueError, match=re.escape(f"difficulty = {bad!r} must be a number in")):
             envs.make("random", difficulty=bad)
+        with pytest.raises(ValueError, match=re.escape(f"difficulty = {bad!r} must be a number in")):
+            envs.make("random", family_difficulty=(("movers", bad),))
+    for bad in (("maze", 1.0), ("open", 1.0), ("movers",)):
+        with pytest.raises(ValueError, match=re.escape(f"family_difficulty entry {bad!r} must be")):
+            envs.make("random", family_difficulty=(bad,))
