@@ -126,6 +126,14 @@ def cells(quick: bool = False) -> list[Cell]:
     many = (("random_layouts", 200),)
     goals = (("goals_per_scene", 32),)  # the geodesic reward's goals, with the potential reward
     coupled = (("randomize", (("coupling", 1.0, 1.0),)),)  # the Burger's wheel limit, every episode
+    # the DR cell of session 13 but for its worlds: the test's randomisation, the last action, the
+    # geodesic potential, critics seeing the path and the fidelity, proximity, collision -30
+    careful = dr + actions + geo + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY + (
+        ("collision_reward", -30.0),)
+    careful_label = ("DR, last action, geodesic, critics see path + fidelity, proximity penalty, "
+                     "collision -30")
+    half_m = (("total_steps", 2 * STEPS),)
+    hard_movers = (("family_difficulty", (("movers", 1.0),)),)
     grid = [Cell("generalist-open", "random", "sac", env=(("worlds", "open"),), label="open"),
             Cell("generalist-mixed", "random", "sac", env=mixed, label="mixed"),
             Cell("generalist-mixed-curriculum", "random", "sac", env=mixed, config=learn,
@@ -201,56 +209,29 @@ def cells(quick: bool = False) -> list[Cell]:
                  label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
                        "penalty, 500 k steps"),
             Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-500k", "random", "sac",
-                 env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
-                 + PROXIMITY + (("collision_reward", -30.0),), config=(("total_steps", 2 * STEPS),),
-                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, collision -30, 500 k steps"),
+                 env=mixed + careful, config=half_m, label=f"mixed, {careful_label}, 500 k steps"),
             Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-wide-300k", "random",
-                 "sac", env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
-                 + PROXIMITY + (("collision_reward", -30.0),),
+                 "sac", env=mixed + careful,
                  config=(("total_steps", 300_000), ("hidden", (128, 128))),
-                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, collision -30, 128 x 2, 300 k steps"),
+                 label=f"mixed, {careful_label}, 128 x 2, 300 k steps"),
             Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-hard-500k", "random",
-                 "sac", env=mixed + dr + actions + geo + (("privileged", ("geodesic", "fidelity")),)
-                 + PROXIMITY + (("collision_reward", -30.0), ("difficulty", HARDER)),
-                 config=(("total_steps", 2 * STEPS),),
-                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, collision -30, difficulty 0.5-1 per layout, 500 k steps"),
+                 "sac", env=mixed + careful + (("difficulty", HARDER),), config=half_m,
+                 label=f"mixed, {careful_label}, difficulty 0.5-1 per layout, 500 k steps"),
             Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-history2-500k",
-                 "random", "sac", env=mixed + dr + actions + geo
-                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
-                 + (("collision_reward", -30.0), ("history", 2)),
-                 config=(("total_steps", 2 * STEPS),),
-                 label="mixed, DR, last action, geodesic, critics see path + fidelity, proximity "
-                       "penalty, collision -30, the last 2 scans, 500 k steps"),
+                 "random", "sac", env=mixed + careful + (("history", 2),), config=half_m,
+                 label=f"mixed, {careful_label}, the last 2 scans, 500 k steps"),
             Cell("generalist-movers-hard-dr-critic-path-fidelity-proximity-collision-30-500k",
-                 "random", "sac", env=(("worlds", "movers"), ("difficulty", 1.0)) + dr + actions
-                 + geo + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
-                 + (("collision_reward", -30.0),), config=(("total_steps", 2 * STEPS),),
-                 label="movers only at difficulty 1, DR, last action, geodesic, critics see path + "
-                       "fidelity, proximity penalty, collision -30, 500 k steps"),
+                 "random", "sac", env=(("worlds", "movers"), ("difficulty", 1.0)) + careful,
+                 config=half_m, label=f"movers only at difficulty 1, {careful_label}, 500 k steps"),
             Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-hard-500k",
-                 "random", "sac", env=mixed + dr + actions + geo
-                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
-                 + (("collision_reward", -30.0), ("family_difficulty", (("movers", 1.0),))),
-                 config=(("total_steps", 2 * STEPS),),
-                 label="mixed, the movers at difficulty 1, DR, last action, geodesic, critics see "
-                       "path + fidelity, proximity penalty, collision -30, 500 k steps"),
-            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-3x-hard-500k",
-                 "random", "sac", env=(("worlds", MOVERS_3X),) + dr + actions + geo
-                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
-                 + (("collision_reward", -30.0), ("family_difficulty", (("movers", 1.0),))),
-                 config=(("total_steps", 2 * STEPS),),
-                 label="mixed, 3 of 7 layouts movers at difficulty 1, DR, last action, geodesic, "
-                       "critics see path + fidelity, proximity penalty, collision -30, 500 k steps"),
-            Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-3x-hard-700k",
-                 "random", "sac", env=(("worlds", MOVERS_3X),) + dr + actions + geo
-                 + (("privileged", ("geodesic", "fidelity")),) + PROXIMITY
-                 + (("collision_reward", -30.0), ("family_difficulty", (("movers", 1.0),))),
-                 config=(("total_steps", 700_000),),
-                 label="mixed, 3 of 7 layouts movers at difficulty 1, DR, last action, geodesic, "
-                       "critics see path + fidelity, proximity penalty, collision -30, 700 k steps")]
+                 "random", "sac", env=mixed + careful + hard_movers, config=half_m,
+                 label=f"mixed, the movers at difficulty 1, {careful_label}, 500 k steps")]
+    grid += [Cell(f"generalist-dr-critic-path-fidelity-proximity-collision-30-movers-3x-hard-{k}k",
+                  "random", "sac", env=(("worlds", MOVERS_3X),) + careful + hard_movers,
+                  config=(("total_steps", k * 1000),),
+                  label=f"mixed, 3 of 7 layouts movers at difficulty 1, {careful_label}, "
+                        f"{k} k steps")
+             for k in (500, 700)]
     return [grid[5]] if quick else grid
 
 
