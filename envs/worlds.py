@@ -23,6 +23,7 @@ for ``open``).
 """
 from __future__ import annotations
 
+from numbers import Real
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -131,8 +132,9 @@ NAMES = ("open",) + tuple(FAMILIES)
 def difficulty_range(difficulty: float | Sequence[float]) -> tuple[float, float]:
     """(lo, hi) of a difficulty given as one number (lo = hi) or a range. Raises ValueError naming
     a value outside [0, 1] or a range that is not (lo, hi) with lo <= hi."""
-    pair = (difficulty, difficulty) if np.isscalar(difficulty) else tuple(difficulty)
-    if len(pair) != 2 or not 0 <= pair[0] <= pair[1] <= 1:
+    pair = tuple(difficulty) if isinstance(difficulty, (tuple, list)) else (difficulty, difficulty)
+    numbers = all(isinstance(x, Real) and not isinstance(x, bool) for x in pair)
+    if len(pair) != 2 or not numbers or not 0 <= pair[0] <= pair[1] <= 1:
         raise ValueError(f"difficulty = {difficulty!r} must be a number in [0, 1] or a range "
                          "(lo, hi) with 0 <= lo <= hi <= 1")
     lo, hi = pair
@@ -145,7 +147,7 @@ def family_ranges(difficulty: float | Sequence[float],
     ``per_family`` ((family, number or range), ...). Raises ValueError naming a bad entry."""
     ranges = dict.fromkeys(FAMILIES, difficulty_range(difficulty))
     for entry in per_family:
-        if len(entry) != 2 or entry[0] not in FAMILIES:
+        if not isinstance(entry, (tuple, list)) or len(entry) != 2 or entry[0] not in FAMILIES:
             raise ValueError(f"family_difficulty entry {entry!r} must be (family, difficulty) with "
                              f"family one of {', '.join(FAMILIES)}")
         ranges[entry[0]] = difficulty_range(entry[1])

@@ -332,7 +332,7 @@ def test_a_mixed_pool_cycles_families_and_a_held_out_seed_shares_no_layout():
 def test_bad_world_options_raise_naming_them():
     with pytest.raises(ValueError, match="worlds 'maze' is unknown; allowed: open, walls"):
         envs.make("random", worlds="walls,maze")
-    for bad in (1.5, (0.8, 0.2), (0.0, 1.5), (0.1, 0.2, 0.3)):
+    for bad in (1.5, (0.8, 0.2), (0.0, 1.5), (0.1, 0.2, 0.3), "hard", (0.1, "x"), True):
         with pytest.raises(ValueError, match=re.escape(f"difficulty = {bad!r} must be a number in")):
             envs.make("random", difficulty=bad)
         with pytest.raises(ValueError, match=re.escape(f"difficulty = {bad!r} must be a number in")):
@@ -340,3 +340,5 @@ def test_bad_world_options_raise_naming_them():
     for bad in (("maze", 1.0), ("open", 1.0), ("movers",)):
         with pytest.raises(ValueError, match=re.escape(f"family_difficulty entry {bad!r} must be")):
             envs.make("random", family_difficulty=(bad,))
+    with pytest.raises(ValueError, match=re.escape("family_difficulty entry 'movers' must be")):
+        envs.make("random", family_difficulty=("movers", 1.0))  # one pair, not a tuple of pairs
