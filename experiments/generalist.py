@@ -55,7 +55,8 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   movers, up to 0.22 m/s, no walls: does a pool of (f)-like layouts teach (f)?), and the mixed
   pool with only its movers family at difficulty 1 (``family_difficulty``), and with three of
   every seven layouts of that family (``MOVERS_3X``), for 500 k and for 700 k steps (the
-  target's 10 minutes).
+  target's 10 minutes), the latter also with the learnability curriculum, and with four of every
+  eight (``MOVERS_4X``) for 700 k steps.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -92,6 +93,8 @@ trained on."""
 MIXED = ",".join(FAMILIES)
 MOVERS_3X = MIXED + ",movers,movers"
 """Every family, with three movers layouts in every seven (layouts cycle through the list)."""
+MOVERS_4X = MOVERS_3X + ",movers"
+"""Every family, with four movers layouts in every eight."""
 RANDOMIZE = (("lidar_noise", 0.0, 0.02), ("dropout", 0.0, 0.05), ("latency", 0, 1),
              ("motor_noise", 0.0, 0.1), ("coupling", 0.0, 1.0))
 """The randomisation of the issue's target: LiDAR noise up to 0.02 m, up to 5% dropouts, up to
@@ -226,12 +229,16 @@ def cells(quick: bool = False) -> list[Cell]:
             Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-hard-500k",
                  "random", "sac", env=mixed + careful + hard_movers, config=half_m,
                  label=f"mixed, the movers at difficulty 1, {careful_label}, 500 k steps")]
-    grid += [Cell(f"generalist-dr-critic-path-fidelity-proximity-collision-30-movers-3x-hard-{k}k",
-                  "random", "sac", env=(("worlds", MOVERS_3X),) + careful + hard_movers,
-                  config=(("total_steps", k * 1000),),
-                  label=f"mixed, 3 of 7 layouts movers at difficulty 1, {careful_label}, "
-                        f"{k} k steps")
-             for k in (500, 700)]
+    movers_mixes = (("3x", MOVERS_3X, "3 of 7", 500, (), ""),
+                    ("3x", MOVERS_3X, "3 of 7", 700, (), ""),
+                    ("3x", MOVERS_3X, "3 of 7", 700, learn, "-curriculum"),
+                    ("4x", MOVERS_4X, "4 of 8", 700, (), ""))
+    grid += [Cell(f"generalist-dr-critic-path-fidelity-proximity-collision-30-movers-{tag}-hard-"
+                  f"{k}k{suffix}", "random", "sac", env=(("worlds", worlds),) + careful
+                  + hard_movers, config=(("total_steps", k * 1000),) + extra,
+                  label=f"mixed, {share} layouts movers at difficulty 1, {careful_label}, "
+                        f"{k} k steps" + (", curriculum" if extra else ""))
+             for tag, worlds, share, k, extra, suffix in movers_mixes]
     return [grid[5]] if quick else grid
 
 
