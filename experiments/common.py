@@ -44,6 +44,7 @@ from lt_sac.runfolder import (CHECKPOINT, EVALUATION, SUMMARY, is_finished, read
                               with_source, write_json)
 from lt_sac.scoring import mean_ci95
 from lt_sac.sweep import enable_cache
+from lt_sac.train import CLI_DEFAULTS
 from lt_sac.training_loop import train_run
 
 HERE = Path(__file__).resolve().parent
@@ -205,10 +206,10 @@ CLI_FLAGS = {"scenario": "--scenario", "algo": "--algo", "seeds": "--seeds",
 
 def train_command(c: Cell, budget: Budget, runs: Path) -> list[str]:
     """The ``python -m lt_sac.train`` command (argv) that trains cell ``c`` into ``runs/<name>``:
-    its config (``config_of``) as flags, ``--set`` for every field off the preset's defaults and
-    ``--env`` for every env option."""
+    its config (``config_of``) as flags, ``--set`` for every field off the CLI's defaults for the
+    preset and ``--env`` for every env option."""
     config = config_of(c, budget, runs)
-    base = make_config(config.preset)
+    base = make_config(config.preset, **CLI_DEFAULTS)
     argv = [sys.executable.rsplit("/", 1)[-1], "-m", "lt_sac.train", "--preset", config.preset]
     for field in dataclasses.fields(config):
         value = getattr(config, field.name)

@@ -19,6 +19,8 @@ from lt_sac.sac import Hyper
 ALGOS = ("sac", "l-sac") + TRANSFER_ALGOS
 LAYER_NORMS = ("none", "critic", "actor", "both")
 SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max")
+PROGRAMS = ("init", "chunk", "evaluation")
+"""The programs a run compiles (``lt_sac.sweep.Sweep``), which ``quick_compile`` can name."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,6 +116,11 @@ class TrainConfig:
     """Deterministic episodes of the first run recorded to episodes.mcap at the end (0: none)."""
     checkpoint_every: int = 1
     """Chunks between checkpoints."""
+    quick_compile: tuple = ()
+    """[M] programs of ``PROGRAMS`` compiled at XLA's backend optimisation level 0: each compiles
+    in about half the CPU time and runs slower (the chunk about 2.5x), and its floating-point
+    results differ from the default compile's, so a run is reproduced only with the same value
+    (README, "Presets": ``("init", "evaluation")`` starts a short run sooner)."""
 
     def __post_init__(self):
         if self.algo not in ALGOS:
@@ -155,6 +162,10 @@ class TrainConfig:
                              f"satisfy 0 <= w_min <= w_max <= 1")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm = {self.max_grad_norm} must be > 0 or None")
+        if not isinstance(self.quick_compile, tuple) or \
+                any(p not in PROGRAMS for p in self.quick_compile):
+            raise ValueError(f"quick_compile = {self.quick_compile!r} must be a list of programs "
+                             f"out of {', '.join(PROGRAMS)}")
         self._check_recipe()
 
     def _check_recipe(self) -> None:
@@ -261,6 +272,7 @@ class TrainConfig:
         d["env"] = [list(kv) for kv in self.env]
         d["source_env"] = [list(kv) for kv in self.source_env]
         d["hidden"] = list(self.hidden)
+        d["quick_compile"] = list(self.quick_compile)
         return d
 
     @classmethod
@@ -269,6 +281,7 @@ class TrainConfig:
         for name in ("env", "source_env"):
             d[name] = tuple((k, hashable(v)) for k, v in d.get(name, ()))
         d["hidden"] = tuple(d.get("hidden", (64, 64)))
+        d["quick_compile"] = tuple(d.get("quick_compile", ()))
         return cls(**d)
 
 

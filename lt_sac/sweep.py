@@ -8,7 +8,9 @@ number of devices that divides the runs), and jits ``vmap(trainer.init)``, ``vma
 
 What is compiled before the first env step: ``init`` (networks, envs, the prefill scan) and the
 chunk, concurrently (XLA compiles release the GIL); the evaluation compiles in the background
-while the first chunks train and is waited for at its first use (``evaluate``).
+while the first chunks train and is waited for at its first use (``evaluate``). Each is compiled
+ahead of time with its ``compile_options``: XLA's backend optimisation level 0 for the programs
+that ``TrainConfig.quick_compile`` names, else the process's defaults (``XLA_FLAGS``).
 """
 from __future__ import annotations
 
@@ -31,6 +33,8 @@ from lt_sac.rollout import Policy, default_max_steps, run_trials
 from lt_sac.sac import Hyper
 from lt_sac.trainer import TrainState, make_trainer, policy_params
 
+QUICK_OPTIONS = {"xla_backend_optimization_level": 0}
+"""XLA compile options of a program named in ``TrainConfig.quick_compile``."""
 CACHE_ENV = "LT_SAC_CACHE_DIR"
 DEFAULT_CACHE = Path.home() / ".cache" / "lt_sac" / "jax"
 
@@ -81,8 +85,6 @@ class Sweep:
         self.n_devices = n_dev
         self.hyper, self.keys = (self.place(x) for x in (hyper, keys))
         jit = lambda f, **kw: jax.jit(f, in_shardings=self.sharding, out_shardings=self.sharding, **kw)
-        self.init = jit(jax.vmap(trainer.init))
-        self.chunk = jit(jax.vmap(trainer.chunk), donate_argnums=0)
         self.max_steps = default_max_steps(trainer.env)
         env_config = getattr(trainer.env, "config", None)
         self.dt = env_config.dt if env_config is not None else 1.0
@@ -91,12 +93,17 @@ class Sweep:
             return run_trials(trainer.env, Policy(trainer.act, policy, hyper), key,
                               trials=config.eval_trials, max_steps=self.max_steps)
 
-        self._evaluate: Any = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
+        self.jitted = {"init": jit(jax.vmap(trainer.init)),
+                       "chunk": jit(jax.vmap(trainer.chunk), donate_argnums=0),
+                       "evaluation": jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))}
+        """Each of ``config.PROGRAMS``, jitted (compiled by ``compile_program``)."""
+        self.chunk: Any = self.jitted["chunk"]
+        """The training chunk: jitted, and compiled ahead of time once ``compile`` has run."""
         self._evaluate_compiled: Optional[Future] = None
         self.seconds: dict[str, float] = {}
         """Wall-clock seconds of each ahead-of-time step: ``chunk`` and ``evaluation`` (compiles)
         and ``alongside`` (``compile``'s companion, e.g. init: its compile and the prefill)."""
-        self.template = jax.eval_shape(self.init, self.keys, self.hyper)
+        self.template = jax.eval_shape(self.jitted["init"], self.keys, self.hyper)
 
     def place(self, tree: Any) -> Any:
         """``tree`` (host arrays with a leading axis over runs, the same on every process) placed
@@ -106,6 +113,22 @@ class Sweep:
             return jax.make_array_from_callback(x.shape, self.sharding, lambda index: x[index])
 
         return jax.tree_util.tree_map(put, tree)
+
+    def compile_options(self, program: str) -> dict[str, Any]:
+        """XLA compile options of ``program`` (one of ``config.PROGRAMS``)."""
+        return dict(QUICK_OPTIONS) if program in self.config.quick_compile else {}
+
+    def lower(self, program: str) -> jax.stages.Lowered:
+        """``program`` (one of ``config.PROGRAMS``) lowered for this sweep's shapes."""
+        args = {"init": lambda: (self.keys, self.hyper),
+                "chunk": lambda: (self.shaped(), self.hyper),
+                "evaluation": lambda: (policy_params(self.shaped()), self.hyper,
+                                       jax.random.PRNGKey(0))}[program]()
+        return self.jitted[program].lower(*args)
+
+    def compile_program(self, program: str) -> jax.stages.Compiled:
+        """``program`` compiled ahead of time with its ``compile_options``."""
+        return self.lower(program).compile(self.compile_options(program))
 
     def shaped(self) -> Any:
         """The state's shapes and shardings, for ahead-of-time compiles."""
@@ -126,10 +149,10 @@ class Sweep:
             return run
 
         pool = ThreadPoolExecutor(2)
-        self._evaluate_compiled = pool.submit(timed("evaluation", lambda: self._evaluate.lower(
-            policy_params(self.shaped()), self.hyper, jax.random.PRNGKey(0)).compile()))
-        chunk = pool.submit(timed("chunk", lambda: self.chunk.lower(self.shaped(), self.hyper)
-                                  .compile())) if training else None
+        self._evaluate_compiled = pool.submit(timed("evaluation",
+                                                    lambda: self.compile_program("evaluation")))
+        chunk = pool.submit(timed("chunk", lambda: self.compile_program("chunk"))) \
+            if training else None
         result = timed("alongside", alongside)() if alongside is not None else None
         if chunk is not None:
             self.chunk = chunk.result()
@@ -137,14 +160,15 @@ class Sweep:
         return result
 
     def start(self) -> TrainState:
-        """A fresh training state of every run (compiles what ``compile`` has not)."""
-        return jax.block_until_ready(self.init(self.keys, self.hyper))
+        """A fresh training state of every run (compiles init)."""
+        return jax.block_until_ready(self.compile_program("init")(self.keys, self.hyper))
 
     def evaluate(self, state: TrainState, key_int: int) -> dict[str, np.ndarray]:
         """Deterministic-policy trials (``config.eval_trials`` per run, leading axis over runs) with
         evaluation key ``PRNGKey(key_int)``, on the host."""
-        evaluate = self._evaluate if self._evaluate_compiled is None else \
-            self._evaluate_compiled.result()
+        if self._evaluate_compiled is None:
+            self.compile(training=False)
+        evaluate = self._evaluate_compiled.result()
         return to_host(evaluate(policy_params(state), self.hyper, jax.random.PRNGKey(key_int)))
 
     def policy(self, state: TrainState, run_index: int = 0) -> Policy:

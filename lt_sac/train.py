@@ -1,6 +1,6 @@
 """``python -m lt_sac.train``: train, evaluate and checkpoint a run (or a vmapped sweep of runs).
 
-With no options it trains scenario (a) with the ``geodesic`` preset (README, "Presets"). Every run of
+With no options it trains scenario (a) with the ``cautious`` preset (README, "Presets"). Every run of
 a sweep (``--seeds`` times every combination of ``--sweep`` values) is one element of a vmapped
 axis, sharded over all JAX devices, compiled once. The run folder holds ``config.json``,
 ``metrics.jsonl`` (a line per chunk, each metric a list over runs), ``checkpoint.npz`` (the whole
@@ -30,6 +30,10 @@ from lt_sac.runfolder import CHECKPOINT, CONFIG, read_config, with_source
 from lt_sac.sweep import CACHE_ENV, enable_cache
 from lt_sac.training_loop import train_run
 
+CLI_DEFAULTS = {"quick_compile": ("init",)}
+"""[M] Fields the CLI sets where ``make_config`` keeps its own default (``--set`` overrides them):
+init compiled at XLA's optimisation level 0, so a cold start reaches its first chunk sooner (it
+runs once; README, "Presets")."""
 DISTRIBUTED_ENV = {"coordinator": "JAX_COORDINATOR_ADDRESS", "num_processes": "JAX_NUM_PROCESSES",
                    "process_id": "JAX_PROCESS_ID"}
 """Environment variables read when the matching flag is absent (jax itself reads only the first)."""
@@ -74,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, list[float]]]:
     """The run's config and sweep from parsed arguments; raises UsageError / ValueError."""
-    overrides = option_pairs(args.set, "--set")
+    overrides = {**CLI_DEFAULTS, **option_pairs(args.set, "--set")}
     flags = {"scenario": args.scenario, "algo": args.algo, "num_envs": args.num_envs,
              "total_steps": args.steps, "episodes": args.episodes, "seeds": args.seeds,
              "seed": args.seed, "pretrained": args.pretrained}

@@ -1,6 +1,7 @@
 """The benchmarks' shared harness (``benchmarks/harness.py``), how ``env_throughput`` groups
 and compares its cells (ratios only under the same load, interleaved timing, the results file),
-and how ``learning`` plans its transfer runs and reads their targets.
+how ``learning`` plans its transfer runs and reads their targets, and how ``compile_levels``
+alternates its compiles.
 No timing is asserted (speed lives in the benchmarks themselves)."""
 import argparse
 import json
@@ -14,6 +15,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # run as scripts
 
+import compile_levels  # noqa: E402
 import env_throughput  # noqa: E402
 import harness  # noqa: E402
 import learning  # noqa: E402
@@ -242,3 +244,31 @@ def test_learning_refuses_a_bad_override_before_any_run(argv, needle, capsys):
     with pytest.raises(SystemExit) as exc:
         learning.parse_args(argv)
     assert exc.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_compile_levels_alternates_the_levels_and_keeps_each_levels_executable():
+    class Lowered:
+        def __init__(self):
+            self.asked = []
+
+        def compile(self, options):
+            self.asked.append(dict(options))
+            return ("executable", len(self.asked), tuple(options.items()))
+
+    lowered = {"init": Lowered(), "chunk": Lowered()}
+    medians, executables = compile_levels.compile_times(lowered, rounds=3)
+    quick = compile_levels.LEVELS["0"]
+    for low in lowered.values():
+        assert low.asked == [{}, quick] * 3  # one compile at a time, the levels alternating
+    assert executables["chunk"]["default"] == ("executable", 5, ())
+    assert executables["chunk"]["0"] == ("executable", 6, tuple(quick.items()))
+    assert set(medians) == {"init", "chunk"}
+    assert all(set(m) == set(compile_levels.LEVELS) and min(m.values()) >= 0 for m in medians.values())
+
+
+@pytest.mark.parametrize("argv, needle", [(["--rounds", "0"], "--rounds 0"),
+                                          (["--scenario", "z"], "'z'")])
+def test_compile_levels_refuses_bad_input_before_compiling(argv, needle, capsys):
+    with pytest.raises(SystemExit) as info:
+        compile_levels.main(argv)
+    assert info.value.code == 2 and needle in capsys.readouterr().err

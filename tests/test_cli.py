@@ -18,6 +18,7 @@ import pytest
 
 from lt_sac import train as cli
 from lt_sac.checkpoint import load_checkpoint, save_checkpoint, write_atomic
+from lt_sac.config import make_config
 from lt_sac.training_loop import TrainedRun
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,6 +55,8 @@ CASES = [  # (argv, text the message must contain)
     (["--sweep", "lr=0.1,fast"], "lr=0.1,fast"),
     (["--sweep", "lr=0.001,-1"], "lr = -1.0"),
     (["--env", "privileged=geodesic"], "must be a list of names"),
+    (["--set", 'quick_compile=["init","prefill"]'], "out of init, chunk, evaluation"),
+    (["--set", "quick_compile=init"], "quick_compile = 'init' must be a list"),
     (["--preset", "recipe", "--env", 'privileged=["geodesic"]'],
      "reads the fields of reward='geodesic'"),
     (["--algo", "ft-sac", "--pretrained", "no-such-run", "--env", 'privileged=["fidelity"]'],
@@ -112,6 +115,15 @@ def test_good_input_reaches_training(tmp_path, monkeypatch):
     assert (c.num_envs, c.total_steps, c.hidden, c.seeds) == (8, 5000, (32, 32), 2)
     assert dict(c.env)["lidar_noise"] == 0.01 and seen["sweep"] == {"lr": [0.001, 0.003]}
     assert seen["run_dir"] == tmp_path / "run" and not seen["resume"]
+
+
+def test_the_cli_compiles_init_quickly_unless_told_otherwise():
+    """The CLI's config is make_config's for its preset but for ``CLI_DEFAULTS``, which --set
+    overrides."""
+    parse = lambda *argv: cli.config_from_args(cli.build_parser().parse_args(list(argv)))[0]
+    assert parse().quick_compile == ("init",)
+    assert parse("--set", 'quick_compile=["chunk"]').quick_compile == ("chunk",)
+    assert parse("--set", "quick_compile=[]") == make_config("cautious")
 
 
 @pytest.mark.slow

@@ -56,16 +56,13 @@ SCRIPT = textwrap.dedent("""
     class Recording(sweep.Sweep):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
-            record = {"n_devices": self.n_devices,
-                      "key_devices": len(self.keys.sharding.device_set), "init_calls": 0}
-            runs.append(record)
-            init = self.init
+            self.record = {"n_devices": self.n_devices,
+                           "key_devices": len(self.keys.sharding.device_set), "starts": 0}
+            runs.append(self.record)
 
-            def counted(*a):
-                record["init_calls"] += 1
-                return init(*a)
-
-            self.init = counted
+        def start(self):
+            self.record["starts"] += 1
+            return super().start()
 
     training_loop.Sweep = Recording
     config = make_config(**json.loads(sys.argv[2]))
@@ -220,6 +217,27 @@ def test_learning_rate_decays_linearly_to_lr_end():
                        num_envs=16).learning_iterations == 6 * 500
 
 
+# ------------------------------------------------------------------------------ compile options
+@pytest.mark.slow
+def test_quick_compile_compiles_the_named_programs_at_level_0():
+    """The named program is compiled at level 0 whatever XLA_FLAGS say (here level 0 too, so
+    level 2 is the compile it must differ from); the others keep the process's defaults."""
+    config = make_config(**dict(TINY, seeds=1, quick_compile=("init",)))
+    compiled = lt_sac.sweep.Sweep(config, sweep_runs(config, {}))
+    assert compiled.compile_options("init") == {"xla_backend_optimization_level": 0}
+    assert compiled.compile_options("chunk") == compiled.compile_options("evaluation") == {}
+    quick = jax.device_get(compiled.start())
+
+    def init_at(level):
+        init = compiled.lower("init").compile({"xla_backend_optimization_level": level})
+        return jax.device_get(init(compiled.keys, compiled.hyper))
+
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in
+                            zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+    assert same(quick, init_at(0))
+    assert not same(quick, init_at(2))
+
+
 # ------------------------------------------------------------------------------ resume
 @pytest.mark.slow
 def test_resume_equals_an_uninterrupted_run(two_devices):
@@ -228,7 +246,7 @@ def test_resume_equals_an_uninterrupted_run(two_devices):
     assert out["first"]["status"] == "stopped" and out["first_lines"] == 1
     assert not out["first_has_summary"]
     assert out["rest"]["status"] == "finished"
-    assert [r["init_calls"] for r in out["runs"]] == [1, 1, 0]  # the resumed run did not restart
+    assert [r["starts"] for r in out["runs"]] == [1, 1, 0]  # the resumed run did not restart
     template = jax.eval_shape(jax.vmap(make_trainer(config).init), *(_sweep_inputs(config)[1:]))
     whole, meta_whole = load_checkpoint(root / "whole" / "checkpoint.npz", template)
     split, meta_split = load_checkpoint(root / "split" / "checkpoint.npz", template)
