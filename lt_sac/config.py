@@ -117,10 +117,11 @@ class TrainConfig:
     checkpoint_every: int = 1
     """Chunks between checkpoints."""
     quick_compile: tuple = ()
-    """[M] programs of ``PROGRAMS`` compiled at XLA's backend optimisation level 0: each compiles
-    in about half the CPU time and runs slower (the chunk about 2.5x), and its floating-point
-    results differ from the default compile's, so a run is reproduced only with the same value
-    (README, "Presets": ``("init", "evaluation")`` starts a short run sooner)."""
+    """[M] programs of ``PROGRAMS`` compiled at XLA's backend optimisation level 0: they compile
+    in 24-41% less CPU time and run slower (the chunk 2.3x, the evaluation 4.6x;
+    ``benchmarks/results/compile_levels.json``), and their floating-point results differ from the
+    default compile's, so a run is reproduced only with the same value. ``python -m lt_sac.train``
+    names init, which runs once (``lt_sac.train.CLI_DEFAULTS``; README, "Presets")."""
 
     def __post_init__(self):
         if self.algo not in ALGOS:

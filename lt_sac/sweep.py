@@ -120,11 +120,12 @@ class Sweep:
 
     def lower(self, program: str) -> jax.stages.Lowered:
         """``program`` (one of ``config.PROGRAMS``) lowered for this sweep's shapes."""
-        args = {"init": lambda: (self.keys, self.hyper),
-                "chunk": lambda: (self.shaped(), self.hyper),
-                "evaluation": lambda: (policy_params(self.shaped()), self.hyper,
-                                       jax.random.PRNGKey(0))}[program]()
-        return self.jitted[program].lower(*args)
+        if program == "init":
+            return self.jitted[program].lower(self.keys, self.hyper)
+        if program == "chunk":
+            return self.jitted[program].lower(self.shaped(), self.hyper)
+        return self.jitted[program].lower(policy_params(self.shaped()), self.hyper,
+                                          jax.random.PRNGKey(0))
 
     def compile_program(self, program: str) -> jax.stages.Compiled:
         """``program`` compiled ahead of time with its ``compile_options``."""
