@@ -229,16 +229,15 @@ def cells(quick: bool = False) -> list[Cell]:
             Cell("generalist-dr-critic-path-fidelity-proximity-collision-30-movers-hard-500k",
                  "random", "sac", env=mixed + careful + hard_movers, config=half_m,
                  label=f"mixed, the movers at difficulty 1, {careful_label}, 500 k steps")]
-    movers_mixes = (("3x", MOVERS_3X, "3 of 7", 500, (), ""),
-                    ("3x", MOVERS_3X, "3 of 7", 700, (), ""),
-                    ("3x", MOVERS_3X, "3 of 7", 700, learn, "-curriculum"),
-                    ("4x", MOVERS_4X, "4 of 8", 700, (), ""))
+    movers_mixes = (("3x", MOVERS_3X, "3 of 7", 500, ()), ("3x", MOVERS_3X, "3 of 7", 700, ()),
+                    ("3x", MOVERS_3X, "3 of 7", 700, learn), ("4x", MOVERS_4X, "4 of 8", 700, ()))
     grid += [Cell(f"generalist-dr-critic-path-fidelity-proximity-collision-30-movers-{tag}-hard-"
-                  f"{k}k{suffix}", "random", "sac", env=(("worlds", worlds),) + careful
-                  + hard_movers, config=(("total_steps", k * 1000),) + extra,
+                  f"{k}k" + ("-curriculum" if curriculum else ""), "random", "sac",
+                  env=(("worlds", worlds),) + careful + hard_movers,
+                  config=(("total_steps", k * 1000),) + curriculum,
                   label=f"mixed, {share} layouts movers at difficulty 1, {careful_label}, "
-                        f"{k} k steps" + (", curriculum" if extra else ""))
-             for tag, worlds, share, k, extra, suffix in movers_mixes]
+                        f"{k} k steps" + (", curriculum" if curriculum else ""))
+             for tag, worlds, share, k, curriculum in movers_mixes]
     return [grid[5]] if quick else grid
 
 
