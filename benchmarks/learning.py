@@ -24,7 +24,7 @@ Runs (budgets are flags; ``--preset``, default ``recipe``, the learner of the co
 (f) runs; ``--preset cautious`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
 the transfer runs' FT-SAC needs ``recipe``: its critics are its source's; ``--set FIELD=VALUE``
 and ``--env OPTION=VALUE`` change every run's learner as in ``python -m lt_sac.train``, checked
-before the first run; ``--arenas f`` keeps the (c)/(f) groups to one arena):
+before the first run (``total_steps`` is 10^9 unless set: ``run_config``); ``--arenas f`` keeps the (c)/(f) groups to one arena):
 
 - (a), seeds 0, 1, 2 one at a time, each a ``--budget-a`` (360 s) run: the time / env steps /
   updates at the first evaluation with success >= 0.9 and >= 0.95, and whether it held: the
@@ -118,19 +118,10 @@ def worker(spec: dict) -> dict:
     import numpy as np
 
     from envs.config import OUTCOMES
-    from lt_sac.cli_options import option_pairs
-    from lt_sac.config import make_config
     from lt_sac.sweep import Sweep
 
     import_s = time.perf_counter() - T_PROCESS
-    overrides = dict(option_pairs(spec["set"], "--set"), scenario=spec["scenario"],
-                     seed=spec["seed"], eval_trials=spec["eval_trials"], total_steps=10 ** 9,
-                     env=tuple(sorted(option_pairs(spec["env"], "--env").items())))
-    if spec.get("chunk_iterations"):
-        overrides["chunk_iterations"] = spec["chunk_iterations"]
-    if spec.get("pretrained"):
-        overrides.update(algo=spec["algo"], pretrained=spec["pretrained"])
-    cfg = make_config(spec["preset"], **overrides)
+    cfg = run_config(spec)
     n_seeds = spec["vmap_seeds"]
     budget = spec["budget_s"]
     load0, cpu0 = os.getloadavg()[0], time.process_time()
@@ -190,6 +181,25 @@ def worker(spec: dict) -> dict:
                                                     * max(n_seeds, 1) / train_s) if train_s else None,
                 cpu_share=(time.process_time() - cpu0) / wall, loadavg_1min=[load0, os.getloadavg()[0]],
                 config=cfg.to_dict(), history=history, summary=summarise(history, max(n_seeds, 1)))
+
+
+def run_config(spec: dict):
+    """The ``TrainConfig`` of the run ``spec`` (from ``plan``): its preset with ``--set`` and
+    ``--env`` on top, its arena, seed and trials; ``total_steps`` 10^9 unless set (no end: runs
+    stop by wall-clock; a set one places the end of ``lr_end``'s schedule)."""
+    # lazy, as everywhere in this script: the worker times its imports and sets JAX's flags first
+    from lt_sac.cli_options import option_pairs
+    from lt_sac.config import make_config
+
+    overrides = {"total_steps": 10 ** 9, **option_pairs(spec["set"], "--set"),
+                 "scenario": spec["scenario"], "seed": spec["seed"],
+                 "eval_trials": spec["eval_trials"],
+                 "env": tuple(sorted(option_pairs(spec["env"], "--env").items()))}
+    if spec.get("chunk_iterations"):
+        overrides["chunk_iterations"] = spec["chunk_iterations"]
+    if spec.get("pretrained"):
+        overrides.update(algo=spec["algo"], pretrained=spec["pretrained"])
+    return make_config(spec["preset"], **overrides)
 
 
 def first_at(history: list, succ: list, threshold: float) -> dict:

@@ -82,6 +82,10 @@ class EnvConfig:
     v_max: float = 0.22  # [T] m/s
     w_max: float = 2.84  # [T] rad/s
     wheel_coupling: bool = False  # [D] |v| + 0.08 |w| <= v_max
+    wheel_limited_actions: bool = False
+    """[O] actions span only the speeds the wheel-speed limit allows,
+    ``v = (a0 + 1) / 2 max(v_max - 0.08 |w|, 0)`` (envs.robot): wheel coupling of any strength then
+    changes nothing, and no policy learns to command a speed the Burger cannot drive."""
     accel_limits: Optional[tuple] = None  # [O] (m/s^2, rad/s^2), e.g. (0.5, 3.2); None: none
     latency: int = 0
     """[D] control steps between an action and its execution (True = 1: the previous step's)."""

@@ -172,7 +172,8 @@ class NavEnv(Env):
         act = robot.sanitize_action(jnp.asarray(action, jnp.float32))
         spec, fid = self.fidelity_spec, sim.fidelity
         command, pending = fidelity.delay(sim.pending, act, fid.latency, spec)
-        vel = robot.apply_actuators(robot.action_to_velocity(command, cfg.v_max, cfg.w_max),
+        vel = robot.apply_actuators(robot.action_to_velocity(command, cfg.v_max, cfg.w_max,
+                                                             cfg.wheel_limited_actions),
                                     sim.vel, k_motor, cfg.dt, cfg.v_max,
                                     *fidelity.actuator_options(fid, spec))
         pose = robot.integrate(sim.pose, vel, cfg.dt)

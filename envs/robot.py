@@ -2,7 +2,9 @@
 
 Action ``a`` in [-1, 1]^2 maps to ``v = (a0 + 1) / 2 * v_max`` in [0, v_max] m/s and
 ``w = a1 * w_max`` in [-w_max, w_max] rad/s (v_max 0.22 m/s, w_max 2.84 rad/s: the Burger's data
-sheet). Optional actuator effects, all off by default:
+sheet); or, ``wheel_limited``, to ``v = (a0 + 1) / 2 * max(v_max - (track / 2) |w|, 0)``: no
+action then asks for a speed the wheel-speed limit below takes away (at full turn the robot turns
+on the spot). Optional actuator effects, all off by default:
 
 - wheel coupling: the wheel-speed limit of a differential drive, ``|v| + (track / 2) |w| <= v_max``
   with track 0.16 m; ``v`` is reduced to fit (the turn is kept, as the ROS velocity smoother does);
@@ -22,9 +24,12 @@ def sanitize_action(action: jnp.ndarray) -> jnp.ndarray:
     return jnp.clip(jnp.where(jnp.isfinite(action), action, 0.0), -1.0, 1.0)
 
 
-def action_to_velocity(action: jnp.ndarray, v_max: float = V_MAX, w_max: float = W_MAX) -> jnp.ndarray:
-    """(v m/s, w rad/s) commanded by a sanitised action in [-1, 1]^2."""
-    return jnp.stack([(action[0] + 1.0) * 0.5 * v_max, action[1] * w_max])
+def action_to_velocity(action: jnp.ndarray, v_max: float = V_MAX, w_max: float = W_MAX,
+                       wheel_limited: bool = False) -> jnp.ndarray:
+    """(v m/s, w rad/s) commanded by a sanitised action in [-1, 1]^2 (any leading batch axes)."""
+    w = action[..., 1] * w_max
+    top = jnp.maximum(v_max - HALF_TRACK * jnp.abs(w), 0.0) if wheel_limited else v_max
+    return jnp.stack([(action[..., 0] + 1.0) * 0.5 * top, w], axis=-1)
 
 
 def apply_actuators(cmd: jnp.ndarray, prev: jnp.ndarray, key: jax.Array, dt: float, v_max: float,

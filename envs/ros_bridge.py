@@ -71,6 +71,7 @@ import numpy as np
 
 import envs
 from envs.config import OUTCOMES
+from envs.robot import HALF_TRACK
 
 DEBIAN_DIST_PACKAGES = "/usr/lib/python3/dist-packages"
 ROS_INSTALL = ("apt-get install -y --no-install-recommends python3-rospy python3-rosmaster "
@@ -113,12 +114,16 @@ def laserscan_ranges(ranges: np.ndarray, range_max: float, chronological: bool =
     return np.where(out >= range_max, NO_RETURN[no_return], out), sign * 2 * math.pi / n
 
 
-def twist_action(v: float, w: float, v_max: float, w_max: float) -> np.ndarray:
-    """The action in [-1, 1]^2 that commands (v m/s, w rad/s) (``envs.robot``'s mapping
-    inverted); non-finite (v, w) read as a stop."""
+def twist_action(v: float, w: float, v_max: float, w_max: float,
+                 wheel_limited: bool = False) -> np.ndarray:
+    """The action that commands (v m/s, w rad/s) (``envs.robot``'s mapping inverted; wheel-limited:
+    a v beyond ``v_max - 0.08 |w|`` gets that limit, in [-1, 1]); non-finite (v, w) read as a
+    stop."""
     if not (math.isfinite(v) and math.isfinite(w)):
         v, w = 0.0, 0.0
-    return np.array([2.0 * v / v_max - 1.0, w / w_max], np.float32)
+    top = max(v_max - HALF_TRACK * abs(w), 0.0) if wheel_limited else v_max
+    a0 = min(2.0 * v / top - 1.0, 1.0) if top > 0 else -1.0
+    return np.array([a0, w / w_max], np.float32)
 
 
 def _stamp(t: float):
@@ -350,7 +355,8 @@ def run(env: Any, bridge: Bridge, args: argparse.Namespace) -> list[dict]:
             tel = _telemetry(telemetry, state)
             bridge.publish_step(tel, t)
             wall += cfg.dt / args.rate if not args.lockstep else 0.0
-            action = twist_action(*bridge.command(t, wall), cfg.v_max, cfg.w_max)
+            action = twist_action(*bridge.command(t, wall), cfg.v_max, cfg.w_max,
+                                  cfg.wheel_limited_actions)
             nxt = step(state, action)
             record["poses"].append(tel["pose"].tolist())
             record["actions"].append(action.tolist())

@@ -56,7 +56,12 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   pool with only its movers family at difficulty 1 (``family_difficulty``), and with three of
   every seven layouts of that family (``MOVERS_3X``), for 500 k and for 700 k steps (the
   target's 10 minutes), the latter also with the learnability curriculum, and with four of every
-  eight (``MOVERS_4X``) for 700 k steps.
+  eight (``MOVERS_4X``) for 700 k steps;
+- on the 3-in-7, 700 k cell, what wheel coupling (the imperfection that costs (f) most) needs:
+  wheel-limited actions (``wheel_limited_actions``, ``envs.robot``: every action is a command the
+  wheels can drive, so coupling of any strength changes nothing), or the last 2 commanded actions
+  in the input (with a step of latency, the command behind the last executed motion: coupling's
+  strength can be read from the two), that also with the learnability curriculum.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -238,6 +243,15 @@ def cells(quick: bool = False) -> list[Cell]:
                   label=f"mixed, {share} layouts movers at difficulty 1, {careful_label}, "
                         f"{k} k steps" + (", curriculum" if curriculum else ""))
              for tag, worlds, share, k, curriculum in movers_mixes]
+    best = grid[-3]  # 3 of 7 movers layouts, 700 k steps, uniform
+    actions2 = (("action_history", 2),)
+    grid += [dataclasses.replace(best, name=f"{best.name}-{tag}", label=f"{best.label}, {what}",
+                                 env=tuple(o for o in best.env if o[0] not in dict(extra)) + extra,
+                                 config=best.config + schedule)
+             for tag, extra, schedule, what in (
+                 ("wheel-limited", (("wheel_limited_actions", True),), (), "wheel-limited actions"),
+                 ("actions2", actions2, (), "the last 2 actions"),
+                 ("actions2-curriculum", actions2, learn, "the last 2 actions, curriculum"))]
     return [grid[5]] if quick else grid
 
 

@@ -26,7 +26,9 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
   into the policy's beams per region; ``region_edges`` in degrees, for readers), ``range_min``,
   ``range_max`` (m), ``diagonal`` (m, the distance scale), ``v_max``, ``w_max`` (the velocity
   scales).
-- ``action``: ``v_max`` (m/s), ``w_max`` (rad/s): ``v = (a0 + 1) / 2 v_max``, ``w = a1 w_max``.
+- ``action``: ``v_max`` (m/s), ``w_max`` (rad/s): ``v = (a0 + 1) / 2 v_max``, ``w = a1 w_max``;
+  with ``half_track`` (m; absent or null: none) the actions are wheel-limited,
+  ``v = (a0 + 1) / 2 max(v_max - half_track |w|, 0)`` (``envs.robot``).
 - ``goal_radius`` (m), ``dt`` (s, the control period the policy was trained at), ``provenance``
   (where the policy came from; not read here).
 
@@ -187,6 +189,10 @@ def _check(policy: Policy) -> None:
                          f"source actor")
     if combine == "fusion" and policy.fusion is None and meta["policy"].get("fixed_weight") is None:
         raise ValueError("a fusion policy needs a fusion network or a fixed weight")
+    half_track = meta["action"].get("half_track")
+    if half_track is not None and not (isinstance(half_track, (int, float))
+                                       and 0 <= half_track < math.inf):
+        raise ValueError(f"action half_track {half_track!r} must be null or a length >= 0 (m)")
     beams = len(policy.beam_angles)
     if (obs["mode"] == "biom") != bool(policy.regions):
         raise ValueError(f"mode {obs['mode']!r} with {len(policy.regions)} regions")
@@ -267,9 +273,10 @@ def act(policy: Policy, obs: np.ndarray) -> np.ndarray:
 
 def velocity(policy: Policy, action: np.ndarray) -> tuple[float, float]:
     """(v m/s, w rad/s) of an action in [-1, 1]^2, as the simulator maps it (``envs.robot``)."""
-    a = np.clip(action, -1.0, 1.0)
-    return (float((a[0] + 1.0) * 0.5 * policy.meta["action"]["v_max"]),
-            float(a[1] * policy.meta["action"]["w_max"]))
+    a, spec = np.clip(action, -1.0, 1.0), policy.meta["action"]
+    w = float(a[1] * spec["w_max"])
+    top = spec["v_max"] - (spec.get("half_track") or 0.0) * abs(w)
+    return float((a[0] + 1.0) * 0.5 * max(top, 0.0)), w
 
 
 # ----------------------------------------------------------------------------------- the scan

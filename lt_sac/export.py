@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.observation import DYNAMIC_REGIONS, STATIC_REGIONS
+from envs.robot import HALF_TRACK
 from lt_sac.checkpoint import META as META_KEY, write_atomic
 from lt_sac.controller import FORMAT, META, VERSION, parse_policy
 from lt_sac.fusion import FUSION_ALGOS
@@ -103,7 +104,8 @@ def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
             "region_edges": region_edges(env) if observer.mode == "biom" else None,
             "range_min": cfg.range_min, "range_max": cfg.range_max, "diagonal": env.diagonal,
             "v_max": cfg.v_max, "w_max": cfg.w_max},
-        "action": {"v_max": cfg.v_max, "w_max": cfg.w_max},
+        "action": {"v_max": cfg.v_max, "w_max": cfg.w_max,
+                   "half_track": HALF_TRACK if cfg.wheel_limited_actions else None},
         "goal_radius": cfg.goal_radius, "dt": cfg.dt,
         "provenance": provenance or {},
     }

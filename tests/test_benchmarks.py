@@ -235,6 +235,16 @@ def test_learning_carries_set_and_env_to_every_run_of_the_arenas_asked():
                for s in specs)
 
 
+@pytest.mark.parametrize("extra, total_steps", [([], 10 ** 9),
+                                                 (["--set", "total_steps=600000"], 600_000)])
+def test_learning_runs_stop_by_wall_clock_unless_total_steps_is_set(extra, total_steps):
+    args = learning.parse_args(["--runs", "cf_seeds", "--cf-seeds", "2", "--arenas", "f",
+                                "--set", "lr_end=0.1"] + extra)
+    configs = [learning.run_config(s) for s in learning.plan(args)]
+    assert [(c.scenario, c.seed, c.lr_end, c.total_steps) for c in configs] == \
+        [("f", 0, 0.1, total_steps), ("f", 1, 0.1, total_steps)]
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--set", "hiden=3"], "unknown config field(s) ['hiden']"),
     (["--env", "nope=1"], "unknown env option(s) ['nope']"),

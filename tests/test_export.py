@@ -26,12 +26,12 @@ import numpy as np
 import pytest
 
 from deploy_helpers import record_states, run_of, turtlebot_scan, write_run_folder
-from envs.robot import action_to_velocity
+from envs.robot import HALF_TRACK, action_to_velocity
 from lt_sac import export
 from lt_sac.config import make_config
 from envs import lidar
 from lt_sac.controller import Controller, PolicyFileError, act, beam_map, clean_ranges, \
-    load_policy, parse_policy, wrap_angle
+    load_policy, parse_policy, velocity, wrap_angle
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = dict(num_envs=4, learning_starts=8, total_steps=16, batch_size=8, buffer_size=64,
@@ -50,7 +50,8 @@ CASES = {  # name: TrainConfig fields; "pretrained" names another case
     "ft-sac": dict(algo="ft-sac", scenario="b", hidden=(16, 16), pretrained="src-raw", env=SHORT),
     "actions": dict(algo="sac", scenario="c", hidden=(8,),  # and critics with privileged inputs
                     env={"action_history": 2, "randomize": (("latency", 0, 2),), "reward": "geodesic",
-                         "privileged": ("geodesic", "fidelity"), **SHORT}),
+                         "privileged": ("geodesic", "fidelity"), "wheel_limited_actions": True,
+                         **SHORT}),
 }
 """Each case costs a compile of its init and one of its recording (10-30 s on a loaded 2-core
 machine): src-raw and t-sac run in the fast lane, the others are marked slow."""
@@ -142,7 +143,9 @@ def test_controller_matches_the_jitted_policy_on_1000_simulator_states(run_folde
     obs, actions, vw = replay(policy, rec, convention)
     np.testing.assert_allclose(obs, rec["obs"], rtol=0, atol=1e-5)
     np.testing.assert_allclose(actions, rec["action"], rtol=0, atol=1e-5)
-    expected = np.asarray(jax.vmap(jax.vmap(action_to_velocity))(jnp.asarray(rec["action"])))
+    cfg = trainer.env.config
+    expected = np.asarray(action_to_velocity(jnp.asarray(rec["action"]), cfg.v_max, cfg.w_max,
+                                             cfg.wheel_limited_actions))
     np.testing.assert_allclose(vw, expected, rtol=0, atol=1e-5)
     assert np.ptp(rec["action"], axis=(0, 1)).min() > 0.01, "the policy's actions hardly vary"
 
@@ -156,6 +159,7 @@ def test_the_file_carries_what_each_policy_needs(run_folder, exported):
     np.testing.assert_array_equal(raw.actor.input_mean, np.asarray(stats.mean, np.float64))
     assert not np.allclose(raw.actor.input_var, 1.0)  # statistics of real observations
     assert raw.obs_size == 45 and raw.meta["observation"]["mode"] == "raw"
+    assert raw.meta["action"]["half_track"] is None  # the actions span the velocity box
     np.testing.assert_allclose(np.rad2deg(raw.beam_angles[20]), 0.0)  # the forward beam
 
     fused = parse_policy(exported("t-sac").arrays)
@@ -346,6 +350,17 @@ def test_commands_are_clamped_to_the_limits(raw_policy):
         assert cmd.reason is None and abs(cmd.v) <= 0.05 and abs(cmd.w) <= 0.1
 
 
+@pytest.mark.parametrize("half_track", [None, HALF_TRACK])
+def test_commands_map_actions_as_the_simulator_does(exported, half_track):
+    policy = parse_policy(_rewritten(exported("src-raw").arrays,
+                                     action={"v_max": 0.22, "w_max": 2.84, "half_track": half_track}))
+    actions = np.random.default_rng(2).uniform(-1, 1, (200, 2)).astype(np.float32)
+    got = np.array([velocity(policy, a) for a in actions])
+    expected = action_to_velocity(jnp.asarray(actions), 0.22, 2.84, half_track is not None)
+    np.testing.assert_allclose(got, np.asarray(expected), rtol=0, atol=1e-6)
+    assert (got[:, 0] <= np.maximum(0.22 - (half_track or 0.0) * np.abs(got[:, 1]), 0) + 1e-6).all()
+
+
 # ----------------------------------------------------------------------------------- bad files
 def _rewritten(arrays: dict, **meta_changes) -> dict:
     meta = json.loads(arrays["meta"].tobytes().decode())
@@ -360,6 +375,8 @@ def test_bad_policy_files_are_refused_naming_the_file_and_the_fault(exported, tm
         "format.npz": (_rewritten(arrays, format="something-else"), "not an lt-sac policy"),
         "shapes.npz": ({**arrays, "actor/0/w": np.zeros((44, 16), np.float32)}, "inconsistent"),
         "no-meta.npz": ({k: v for k, v in arrays.items() if k != "meta"}, "no 'meta'"),
+        "half-track.npz": (_rewritten(arrays, action={"v_max": 0.22, "w_max": 2.84,
+                                                      "half_track": -0.08}), "half_track -0.08"),
     }
     for name, (content, needle) in cases.items():
         export.write_policy(tmp_path / name, content)

@@ -98,6 +98,26 @@ def test_any_action_maps_into_the_velocity_box(a0, a1):
     assert -W_MAX - 1e-6 <= w <= W_MAX + 1e-6
 
 
+@pytest.mark.parametrize("action, vel", [
+    ((1.0, 0.0), (V_MAX, 0.0)), ((1.0, 1.0), (0.0, W_MAX)),  # at full turn: on the spot
+    ((0.0, 0.5), (0.5 * (V_MAX - 0.08 * 0.5 * W_MAX), 0.5 * W_MAX)),
+    ((1.0, -0.25), (V_MAX - 0.08 * 0.25 * W_MAX, -0.25 * W_MAX)), ((-1.0, 0.7), (0.0, 0.7 * W_MAX)),
+])
+def test_wheel_limited_actions_map_into_what_the_wheels_drive(action, vel):
+    got = np.asarray(robot.action_to_velocity(jnp.array(action), V_MAX, W_MAX, wheel_limited=True))
+    np.testing.assert_allclose(got, vel, atol=1e-6)
+
+
+@settings(max_examples=50, deadline=None)
+@given(a0=st.floats(-1, 1, width=32), a1=st.floats(-1, 1, width=32),
+       coupling=st.floats(0, 1, width=32))
+def test_wheel_coupling_never_binds_on_a_wheel_limited_action(a0, a1, coupling):
+    cmd = robot.action_to_velocity(jnp.array([a0, a1], jnp.float32), V_MAX, W_MAX, True)
+    v, w = np.asarray(cmd)
+    assert v <= max(V_MAX - 0.08 * abs(w), 0.0) + 1e-6
+    np.testing.assert_array_equal(actuate(cmd, coupling=jnp.float32(coupling)), np.asarray(cmd))
+
+
 def test_sanitize_action():
     got = np.asarray(robot.sanitize_action(jnp.array([jnp.nan, jnp.inf, -jnp.inf, 3.0, -7.0, 0.3])))
     np.testing.assert_array_equal(got, np.array([0.0, 0.0, 0.0, 1.0, -1.0, 0.3], np.float32))

@@ -30,11 +30,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from envs import ros_bridge  # noqa: I001  (first: it makes rospy importable, see above)
 import envs
+from envs.robot import action_to_velocity
 from deploy_helpers import ROBOT_PYTHON, goal_seeking_actor, turtlebot_scan
 from lt_sac.controller import Controller, load_policy
 from lt_sac.export import policy_arrays, write_policy
@@ -303,6 +305,13 @@ def test_the_bridge_speaks_the_turtlebot3_conventions():
         assert increment == pytest.approx(expected_increment)
     np.testing.assert_allclose(ros_bridge.twist_action(0.11, -1.42, 0.22, 2.84), [0.0, -0.5])
     np.testing.assert_array_equal(ros_bridge.twist_action(math.nan, 1.0, 0.22, 2.84), [-1.0, 0.0])
+    for v, w in ((0.1, 1.0), (0.0, -2.84), (0.22, 0.0), (0.05, -2.0)):  # wheel-limited: round trip
+        a = ros_bridge.twist_action(v, w, 0.22, 2.84, wheel_limited=True)
+        np.testing.assert_allclose(action_to_velocity(jnp.asarray(a), 0.22, 2.84, True), [v, w],
+                                   atol=1e-6)
+    a = ros_bridge.twist_action(0.22, 1.0, 0.22, 2.84, wheel_limited=True)  # beyond: the limit
+    np.testing.assert_allclose(action_to_velocity(jnp.asarray(a), 0.22, 2.84, True), [0.14, 1.0],
+                               atol=1e-6)
 
 
 # ----------------------------------------------------------------------------------- the loop
