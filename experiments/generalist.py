@@ -61,7 +61,9 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   wheel-limited actions (``wheel_limited_actions``, ``envs.robot``: every action is a command the
   wheels can drive, so coupling of any strength changes nothing), or the last 2 commanded actions
   in the input (with a step of latency, the command behind the last executed motion: coupling's
-  strength can be read from the two), that also with the learnability curriculum.
+  strength can be read from the two), that also with the learnability curriculum, and both for
+  850 k steps in about the same wall-clock (``LEANER_LOOP``: fewer checkpoints and evaluations),
+  and the 700 k cell again with seeds 5-9 (a replicate).
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -116,6 +118,11 @@ LONG = (("total_steps", 1_000_000), ("lr_end", 0.1))
 the learning rate decayed linearly to 10%."""
 LONG_WIDE = (("total_steps", 450_000), ("lr_end", 0.1), ("hidden", (128, 128)))
 """The same wall-clock spent on wider networks and fewer steps."""
+
+LEANER_LOOP = (("checkpoint_every", 10), ("eval_every", 10))
+"""A checkpoint and an evaluation every 10 chunks instead of every 1 and 2: what they cost the
+700 k cells (a 244 MB checkpoint of 5 seeds' replay buffers, 0.87 s to write, and 100 trials per
+seed) went to training steps instead; neither changes what is learned."""
 
 FULL = Budget(seeds=5, steps=STEPS, pretrain_episodes=1, pretrain_steps=1, trials=100,
               scenarios=ARENAS, preset="recipe", env=(("random_layouts", LAYOUTS),),
@@ -245,13 +252,21 @@ def cells(quick: bool = False) -> list[Cell]:
              for tag, worlds, share, k, curriculum in movers_mixes]
     best = grid[-3]  # 3 of 7 movers layouts, 700 k steps, uniform
     actions2 = (("action_history", 2),)
-    grid += [dataclasses.replace(best, name=f"{best.name}-{tag}", label=f"{best.label}, {what}",
-                                 env=tuple(o for o in best.env if o[0] not in dict(extra)) + extra,
-                                 config=best.config + schedule)
-             for tag, extra, schedule, what in (
-                 ("wheel-limited", (("wheel_limited_actions", True),), (), "wheel-limited actions"),
-                 ("actions2", actions2, (), "the last 2 actions"),
-                 ("actions2-curriculum", actions2, learn, "the last 2 actions, curriculum"))]
+    longer = LEANER_LOOP + (("total_steps", 850_000),)
+    grid += [dataclasses.replace(
+        best, name=best.name.replace("700k", steps) + f"-{tag}",
+        label=best.label.replace("700 k", steps.replace("k", " k")) + f", {what}",
+        env=tuple(o for o in best.env if o[0] not in dict(extra)) + extra,
+        config=tuple(o for o in best.config if o[0] not in dict(schedule)) + schedule)
+        for tag, steps, extra, schedule, what in (
+            ("wheel-limited", "700k", (("wheel_limited_actions", True),), (), "wheel-limited actions"),
+            ("actions2", "700k", actions2, (), "the last 2 actions"),
+            ("actions2-curriculum", "700k", actions2, learn, "the last 2 actions, curriculum"),
+            ("actions2", "850k", actions2, longer, "the last 2 actions"),
+            ("actions2-curriculum", "850k", actions2, longer + learn,
+             "the last 2 actions, curriculum"),
+            ("actions2-seeds-5-9", "700k", actions2, LEANER_LOOP + (("seed", 5),),
+             "the last 2 actions, seeds 5-9"))]
     return [grid[5]] if quick else grid
 
 

@@ -134,6 +134,26 @@ def test_coupling_weight_scales_the_wheel_speed_limit():
     np.testing.assert_allclose(np.asarray(v), [0.22 - 0.5 * 0.08 * 2.0, 2.0], atol=1e-6)
 
 
+def test_wheel_limited_actions_drive_what_full_coupling_leaves_at_full_speed():
+    """Through env.step: full speed ahead while turning drives what the wheel limit at full strength
+    leaves, whatever coupling the episode drew; a half-speed action is half of that limit."""
+    limited = envs.make("b", wheel_limited_actions=True, randomize=(("coupling", 0.0, 1.0),),
+                        episode_pairs=8)
+    coupled = envs.make("b", wheel_coupling=True, episode_pairs=8)
+    top = 0.22 - 0.08 * 0.5 * 2.84
+    couplings = []
+    for seed in range(4):
+        key = jax.random.key(seed)
+        state = limited.reset(key)
+        couplings.append(float(state.pipeline_state.fidelity.coupling))
+        for env, start in ((limited, state), (coupled, coupled.reset(key))):
+            vel = env.step(start, jnp.array([1.0, 0.5])).pipeline_state.vel
+            np.testing.assert_allclose(np.asarray(vel), [top, 0.5 * 2.84], atol=1e-6)
+        half = limited.step(state, jnp.array([0.0, 0.5])).pipeline_state.vel
+        np.testing.assert_allclose(float(half[0]), 0.5 * top, atol=1e-6)
+    assert np.ptp(couplings) > 0.1  # the episodes drew different couplings
+
+
 def test_static_noise_keeps_its_stream():
     """The static option draws the same noise as before per-episode fidelity existed: the scan
     noise of a step is ``lidar.add_range_noise`` with the step's noise key."""
