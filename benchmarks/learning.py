@@ -24,7 +24,8 @@ Runs (budgets are flags; ``--preset``, default ``recipe``, the learner of the co
 (f) runs; ``--preset cautious`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
 the transfer runs' FT-SAC needs ``recipe``: its critics are its source's; ``--set FIELD=VALUE``
 and ``--env OPTION=VALUE`` change every run's learner as in ``python -m lt_sac.train``, checked
-before the first run (``total_steps`` is 10^9 unless set: ``run_config``); ``--arenas f`` keeps the (c)/(f) groups to one arena):
+before the first run (``total_steps`` is 10^9 unless set: ``run_config``); ``--arenas f`` keeps
+the (c)/(f) groups to one arena):
 
 - (a), seeds 0, 1, 2 one at a time, each a ``--budget-a`` (360 s) run: the time / env steps /
   updates at the first evaluation with success >= 0.9 and >= 0.95, and whether it held: the

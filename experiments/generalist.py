@@ -58,12 +58,12 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   target's 10 minutes), the latter also with the learnability curriculum, and with four of every
   eight (``MOVERS_4X``) for 700 k steps;
 - on the 3-in-7, 700 k cell, what wheel coupling (the imperfection that costs (f) most) needs:
-  wheel-limited actions (``wheel_limited_actions``, ``envs.robot``: every action is a command the
-  wheels can drive, so coupling of any strength changes nothing), or the last 2 commanded actions
-  in the input (with a step of latency, the command behind the last executed motion: coupling's
-  strength can be read from the two), that also with the learnability curriculum, and both for
-  850 k steps in about the same wall-clock (``LEANER_LOOP``: fewer checkpoints and evaluations),
-  and the 700 k cell again with seeds 5-9 (a replicate).
+  wheel-limited actions (``wheel_limited_actions``, ``envs.robot``: no action asks for a speed the
+  wheel limit takes away, so coupling of any strength changes nothing), or the last 2 commanded
+  actions in the input (with a step of latency, the command behind the last executed motion:
+  coupling's strength can be read from the two), that also with the learnability curriculum, and
+  both for 850 k steps in about the same wall-clock (``LEANER_LOOP``: fewer checkpoints and
+  evaluations), and the 700 k cell again with seeds 5-9 (a replicate).
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -259,7 +259,8 @@ def cells(quick: bool = False) -> list[Cell]:
         env=tuple(o for o in best.env if o[0] not in dict(extra)) + extra,
         config=tuple(o for o in best.config if o[0] not in dict(schedule)) + schedule)
         for tag, steps, extra, schedule, what in (
-            ("wheel-limited", "700k", (("wheel_limited_actions", True),), (), "wheel-limited actions"),
+            ("wheel-limited", "700k", (("wheel_limited_actions", True),), (),
+             "wheel-limited actions"),
             ("actions2", "700k", actions2, (), "the last 2 actions"),
             ("actions2-curriculum", "700k", actions2, learn, "the last 2 actions, curriculum"),
             ("actions2", "850k", actions2, longer, "the last 2 actions"),

@@ -352,8 +352,8 @@ def test_commands_are_clamped_to_the_limits(raw_policy):
 
 @pytest.mark.parametrize("half_track", [None, HALF_TRACK])
 def test_commands_map_actions_as_the_simulator_does(exported, half_track):
-    policy = parse_policy(_rewritten(exported("src-raw").arrays,
-                                     action={"v_max": 0.22, "w_max": 2.84, "half_track": half_track}))
+    action = {"v_max": 0.22, "w_max": 2.84, "half_track": half_track}
+    policy = parse_policy(_rewritten(exported("src-raw").arrays, action=action))
     actions = np.random.default_rng(2).uniform(-1, 1, (200, 2)).astype(np.float32)
     got = np.array([velocity(policy, a) for a in actions])
     expected = action_to_velocity(jnp.asarray(actions), 0.22, 2.84, half_track is not None)
