@@ -130,6 +130,11 @@ FULL = Budget(seeds=5, steps=STEPS, pretrain_episodes=1, pretrain_steps=1, trial
 QUICK_BUDGET = dataclasses.replace(QUICK, preset="recipe")
 
 
+def replaced(options: tuple, new: tuple) -> tuple:
+    """``options`` ((name, value), ...) with those named in ``new`` dropped, then ``new``."""
+    return tuple(o for o in options if o[0] not in dict(new)) + new
+
+
 def cells(quick: bool = False) -> list[Cell]:
     """The training setups (the quick budget's: one, with DR and the last action)."""
     dr = (("randomize", RANDOMIZE),)
@@ -256,8 +261,7 @@ def cells(quick: bool = False) -> list[Cell]:
     grid += [dataclasses.replace(
         best, name=best.name.replace("700k", steps) + f"-{tag}",
         label=best.label.replace("700 k", steps.replace("k", " k")) + f", {what}",
-        env=tuple(o for o in best.env if o[0] not in dict(extra)) + extra,
-        config=tuple(o for o in best.config if o[0] not in dict(schedule)) + schedule)
+        env=replaced(best.env, extra), config=replaced(best.config, schedule))
         for tag, steps, extra, schedule, what in (
             ("wheel-limited", "700k", (("wheel_limited_actions", True),), (),
              "wheel-limited actions"),
