@@ -58,6 +58,10 @@ class EnvConfig:
     """[O] reward per step at contact with the nearest obstacle (mover or wall), rising linearly to
     0 at ``proximity_margin`` of clearance; 0 (off) or negative (envs.reward)."""
     proximity_margin: float = 0.3  # [O] m
+    mover_proximity_reward: float = 0.0
+    """[O] the same penalty on the clearance to the nearest mover alone, 0 at
+    ``mover_proximity_margin``; 0 (off) or negative (envs.reward)."""
+    mover_proximity_margin: float = 0.5  # [O] m
     n_beams: int = 360  # [T] LDS-01
     fov: float = 2 * math.pi  # [T] LDS-01, radians
     range_min: float = 0.12  # [T] LDS-01, m
@@ -144,7 +148,7 @@ class EnvConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)} must be >= 1")
         for name in ("dt", "time_limit", "goal_radius", "range_max", "robot_radius", "v_max",
-                     "w_max", "fov", "proximity_margin"):
+                     "w_max", "fov", "proximity_margin", "mover_proximity_margin"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
         for name in ("lidar_noise", "motor_noise", "latency", "action_history", "range_min", "start_clearance",
@@ -152,8 +156,9 @@ class EnvConfig:
                      "random_movers"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be >= 0")
-        if self.proximity_reward > 0:
-            raise ValueError(f"proximity_reward = {self.proximity_reward} must be <= 0 (a penalty)")
+        for name in ("proximity_reward", "mover_proximity_reward"):
+            if getattr(self, name) > 0:
+                raise ValueError(f"{name} = {getattr(self, name)} must be <= 0 (a penalty)")
         if not 0 <= self.dropout <= 1:
             raise ValueError(f"dropout = {self.dropout} must be in [0, 1]")
         if int(self.latency) != self.latency:
@@ -225,7 +230,8 @@ class EnvConfig:
             heading_offset=self.heading_offset, no_progress=self.no_progress_reward,
             eps_p=self.eps_p, eps_a=self.eps_a, eps_p_unit=self.eps_p_unit,
             stagnation_steps=self.stagnation_steps, proximity=self.proximity_reward,
-            proximity_margin=self.proximity_margin)
+            proximity_margin=self.proximity_margin, mover_proximity=self.mover_proximity_reward,
+            mover_proximity_margin=self.mover_proximity_margin)
 
 
 GEODESIC_GOALS = 32

@@ -35,7 +35,7 @@ METRIC_KEYS = tuple(f"reward_{t}" for t in reward.TERMS) + (
     "distance", "stagnation_count", "step_length", "clearance", "angular_velocity")
 """Per-step ``metrics``: reward terms, distance to goal (m), IBRM counter, the step's displacement
 (m), the clearance between robot disc and nearest obstacle or wall (m), the executed w (rad/s);
-an env with the proximity term has ``reward_proximity`` too (``NavEnv.metric_keys``)."""
+an env with a proximity term has its ``reward_<term>`` too (``NavEnv.metric_keys``)."""
 
 
 class SimState(NamedTuple):
@@ -137,9 +137,10 @@ class NavEnv(Env):
 
     @property
     def metric_keys(self) -> tuple[str, ...]:
-        """The keys of this env's per-step ``metrics``: ``METRIC_KEYS``, and ``reward_proximity``
-        when that term is on."""
-        return METRIC_KEYS + (("reward_proximity",) if self.reward_params.proximity else ())
+        """The keys of this env's per-step ``metrics``: ``METRIC_KEYS``, and ``reward_<term>`` of
+        each proximity term that is on."""
+        extra = reward.term_names(self.reward_params)[len(reward.TERMS):]
+        return METRIC_KEYS + tuple(f"reward_{t}" for t in extra)
 
     @property
     def backend(self) -> str:
@@ -206,7 +207,7 @@ class NavEnv(Env):
             stuck_count = jnp.zeros((), jnp.int32)
         stuck = stuck_count >= self.reward_params.stagnation_steps
         terms = reward.reward_terms(self.reward_params, d_prev, d_now, path_heading, reached,
-                                    collided, stuck, clearance)
+                                    collided, stuck, clearance, d_mover - cfg.robot_radius)
         rew = sum(terms.values())
         terminated = collided | reached | stuck
         truncated = (step >= cfg.max_steps) & ~terminated

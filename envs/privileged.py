@@ -21,7 +21,8 @@ next episode's after an auto-reset, as ``obs`` is):
 
 Measured (experiments/README.md, "The recipe" and "Generalist"): the path is what pays (from
 scratch on (c), pooled success 0.864 -> 0.969; held-out layouts 0.829 -> 0.895); the fidelity
-alone and the movers did not help.
+alone did not help, nor did the movers, on the (f) specialist or on the generalist (held-out 0.952
+-> 0.932, (f) 0.85 -> 0.75).
 """
 from __future__ import annotations
 

@@ -29,7 +29,9 @@ distance is the env's to give (``reward_terms`` takes distances and a heading, w
 with ``c`` the clearance between the robot's disc and the nearest obstacle, mover or wall (m): a
 penalty that grows linearly from 0 at ``margin`` to ``w_p`` at contact, the obstacle-proximity term
 of many LiDAR-navigation rewards (e.g. Long et al., ICRA 2018). The movers ignore the robot, so the
-berth it keeps is what avoids them.
+berth it keeps is what avoids them. ``mover_proximity`` is the same term on the clearance to the
+nearest mover alone, with a margin of its own (default 0.5 m): the discomfort distance of crowd
+navigation (e.g. Chen et al., "Crowd-Robot Interaction", ICRA 2019), a wider berth for what moves.
 """
 from __future__ import annotations
 
@@ -39,7 +41,8 @@ import jax.numpy as jnp
 
 MODES = ("plain", "ibrm", "potential", "geodesic")
 TERMS = ("progress", "heading", "goal", "collision", "stagnation")
-"""The terms of every reward; ``proximity`` joins them when its weight is not 0."""
+"""The terms of every reward; ``proximity`` and ``mover_proximity`` join them when their weights
+are not 0 (``term_names``)."""
 
 
 class RewardParams(NamedTuple):
@@ -58,6 +61,16 @@ class RewardParams(NamedTuple):
     stagnation_steps: int = 4
     proximity: float = 0.0
     proximity_margin: float = 0.3
+    mover_proximity: float = 0.0
+    mover_proximity_margin: float = 0.5
+
+
+def term_names(params: RewardParams) -> tuple[str, ...]:
+    """The keys of ``reward_terms`` under ``params``: ``TERMS``, then each proximity term whose
+    weight is not 0."""
+    return TERMS + tuple(name for name, weight in (("proximity", params.proximity),
+                                                   ("mover_proximity", params.mover_proximity))
+                         if weight)
 
 
 def invalid_step(displacement: jnp.ndarray, vel: jnp.ndarray, params: RewardParams,
@@ -73,14 +86,18 @@ def stagnation_counter(counter: jnp.ndarray, invalid: jnp.ndarray) -> jnp.ndarra
 
 
 def reward_terms(params: RewardParams, d_prev, d_now, heading, reached, collided,
-                 stuck, clearance=jnp.inf) -> dict[str, jnp.ndarray]:
-    """Each term of this step's reward (their sum is the reward), keyed by ``TERMS`` and, when its
-    weight is not 0, ``proximity``; ``clearance`` (m) is the robot's to the nearest obstacle after
-    the step (only the proximity term reads it)."""
+                 stuck, clearance=jnp.inf, mover_clearance=jnp.inf) -> dict[str, jnp.ndarray]:
+    """Each term of this step's reward (their sum is the reward), keyed by ``term_names(params)``;
+    ``clearance`` and ``mover_clearance`` (m) are the robot's to the nearest obstacle and to the
+    nearest mover after the step (only the proximity terms read them)."""
     terms = _task_terms(params, d_prev, d_now, heading, reached, collided, stuck)
-    if params.proximity:
-        near = jnp.clip(1.0 - jnp.asarray(clearance) / params.proximity_margin, 0.0, 1.0)
-        terms["proximity"] = (params.proximity * near).astype(jnp.float32)
+    for name, weight, margin, c in (
+            ("proximity", params.proximity, params.proximity_margin, clearance),
+            ("mover_proximity", params.mover_proximity, params.mover_proximity_margin,
+             mover_clearance)):
+        if weight:
+            near = jnp.clip(1.0 - jnp.asarray(c) / margin, 0.0, 1.0)
+            terms[name] = (weight * near).astype(jnp.float32)
     return terms
 
 

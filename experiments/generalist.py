@@ -63,7 +63,15 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   actions in the input (with a step of latency, the command behind the last executed motion:
   coupling's strength can be read from the two), that also with the learnability curriculum, and
   both for 850 k steps in about the same wall-clock (``LEANER_LOOP``: fewer checkpoints and
-  evaluations), and the 700 k cell again with seeds 5-9 (a replicate).
+  evaluations), and the 700 k cell again with seeds 5-9 (a replicate);
+- what (f)'s movers need beyond that cell: its critics seeing the movers' positions and velocities
+  too (``privileged`` movers); a penalty near movers with a wider margin (``MOVER_PROXIMITY``);
+  128 x 2 and 96 x 2 networks for the same 700 k steps (is it capacity?), 96 x 2 for 600 k
+  (within the 10 minutes?); and
+  the movers-only learner with the last 2 actions as a source (its run 0) whose policy the 3-in-7
+  learner fuses with its own (``t-sac``, FPTM): the paper's transfer, from a specialist in movers
+  to the generalist. (``ft-sac`` from it is refused: its critics would be the source's, and the
+  critics' privileged inputs need critics of their own.)
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -123,6 +131,10 @@ LEANER_LOOP = (("checkpoint_every", 10), ("eval_every", 10))
 """A checkpoint and an evaluation every 10 chunks instead of every 1 and 2: what they cost the
 700 k cells (a 244 MB checkpoint of 5 seeds' replay buffers, 0.87 s to write, and 100 trials per
 seed) went to training steps instead; neither changes what is learned."""
+
+MOVER_PROXIMITY = (("mover_proximity_reward", -0.5), ("mover_proximity_margin", 0.5))
+"""A wider berth for what moves (``envs.reward``): -0.5 per step at contact with a mover, 0 from
+0.5 m of clearance on (the static proximity penalty: -0.2, 0.3 m)."""
 
 FULL = Budget(seeds=5, steps=STEPS, pretrain_episodes=1, pretrain_steps=1, trials=100,
               scenarios=ARENAS, preset="recipe", env=(("random_layouts", LAYOUTS),),
@@ -271,7 +283,30 @@ def cells(quick: bool = False) -> list[Cell]:
             ("actions2-curriculum", "850k", actions2, longer + learn,
              "the last 2 actions, curriculum"),
             ("actions2-seeds-5-9", "700k", actions2, LEANER_LOOP + (("seed", 5),),
-             "the last 2 actions, seeds 5-9"))]
+             "the last 2 actions, seeds 5-9"),
+            ("actions2-critic-movers", "700k", actions2 + (
+                ("privileged", ("geodesic", "fidelity", "movers")),), LEANER_LOOP,
+             "the last 2 actions, critics see the movers too"),
+            ("actions2-wide", "700k", actions2, LEANER_LOOP + (("hidden", (128, 128)),),
+             "the last 2 actions, 128 x 2"),
+            ("actions2-96", "700k", actions2, LEANER_LOOP + (("hidden", (96, 96)),),
+             "the last 2 actions, 96 x 2"),
+            ("actions2-96", "600k", actions2, LEANER_LOOP + (("hidden", (96, 96)),
+                                                             ("total_steps", 600_000)),
+             "the last 2 actions, 96 x 2"),
+            ("actions2-mover-proximity", "700k", actions2 + MOVER_PROXIMITY, LEANER_LOOP,
+             "the last 2 actions, mover proximity penalty"))]
+    movers_only = next(c for c in grid if c.name.startswith("generalist-movers-hard-"))
+    movers_expert = dataclasses.replace(
+        movers_only, name=movers_only.name + "-actions2", env=replaced(movers_only.env, actions2),
+        config=replaced(movers_only.config, LEANER_LOOP),
+        label=movers_only.label + ", the last 2 actions")
+    actions2_best = next(c for c in grid if c.name == best.name + "-actions2")
+    grid += [movers_expert] + [dataclasses.replace(
+        actions2_best, name=f"{actions2_best.name}-{algo}-movers", algo=algo,
+        pretrained=movers_expert, config=replaced(actions2_best.config, LEANER_LOOP),
+        label=f"{actions2_best.label}, {what} the movers-only policy")
+        for algo, what in (("t-sac", "FPTM fusion with"),)]
     return [grid[5]] if quick else grid
 
 

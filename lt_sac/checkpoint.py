@@ -1,6 +1,12 @@
 """Checkpoints: a pytree's leaves in one ``.npz`` (named by their key paths) plus JSON metadata,
 written atomically (temporary file in the same folder, then ``os.replace``), so a killed run
 always leaves the previous complete checkpoint.
+
+``CheckpointWriter`` writes them on a worker thread, one at a time and in order, so that training
+goes on while the last one is serialised and flushed (a 5-seed run's 244 MB checkpoint took 0.87 s
+to write on this project's 2-core CPU, about 15% of its wall with one every chunk; there the thread
+saves about a third of that cost, since the serialisation shares the two cores with the chunk:
+``benchmarks/checkpoint_overlap.py``).
 """
 from __future__ import annotations
 
@@ -8,9 +14,10 @@ import io
 import json
 import os
 import tempfile
+import threading
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import jax
 import numpy as np
@@ -46,6 +53,38 @@ def save_checkpoint(path: str | os.PathLike, tree: Any, meta: dict) -> None:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     write_atomic(path, buf.getvalue())
+
+
+class CheckpointWriter:
+    """``save_checkpoint`` on a worker thread: ``submit`` copies the tree (the caller's buffers may
+    be donated to the next compiled step), waits for the write before it, and returns while this
+    one is written; ``wait`` blocks until the last is on disk and raises what a write raised. The
+    thread is not a daemon: an interpreter that exits mid-write finishes it first."""
+
+    def __init__(self):
+        self._thread: Optional[threading.Thread] = None
+        self._error: Optional[BaseException] = None
+
+    def submit(self, path: str | os.PathLike, tree: Any, meta: dict) -> None:
+        self.wait()
+        copied = jax.tree_util.tree_map(np.array, tree)
+        self._thread = threading.Thread(target=self._write, args=(path, copied, meta),
+                                        name="checkpoint-writer")
+        self._thread.start()
+
+    def _write(self, path: str | os.PathLike, tree: Any, meta: dict) -> None:
+        try:
+            save_checkpoint(path, tree, meta)
+        except BaseException as e:  # re-raised on the caller's thread by wait()
+            self._error = e
+
+    def wait(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
 
 
 def read_meta(path: str | os.PathLike) -> dict:

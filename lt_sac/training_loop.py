@@ -5,7 +5,9 @@ checkpoints into the run folder (``lt_sac.runfolder``).
 fills the replay buffers (``init``), then per chunk: runs it, stops on a non-finite loss
 (status 'nan', keeping the last good checkpoint), appends a ``metrics.jsonl`` line, evaluates
 every ``eval_every`` chunks, checkpoints every ``checkpoint_every`` chunks; at the end a final
-evaluation (``summary.json``) and the recordings. ``resume=True`` continues from the checkpoint:
+evaluation (``summary.json``) and the recordings. Checkpoints are written on a worker thread
+(``CheckpointWriter``) while the next chunks run; the summary is written only once the last is on
+disk, and every return waits for it. ``resume=True`` continues from the checkpoint:
 the state is the whole carry, so the result is bit for bit that of an uninterrupted run. In a
 multi-process run every process runs the same loop on its shard of the sweep and only process 0
 writes the run folder.
@@ -20,7 +22,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from lt_sac.checkpoint import load_checkpoint, save_checkpoint
+from lt_sac.checkpoint import CheckpointWriter, load_checkpoint
 from lt_sac.config import TrainConfig
 from lt_sac.evaluation import sweep_summary
 from lt_sac.recording.writer import write_training
@@ -107,10 +109,13 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     else:
         state = compiled.compile(training, alongside=compiled.start)
 
+    checkpoints = CheckpointWriter()
+
     def checkpoint(chunk: int) -> None:
         host_state = to_host(state)  # every process takes part in the gather
         if writer:
-            save_checkpoint(run_dir / CHECKPOINT, host_state, {"chunk": chunk, "env_steps": env_steps})
+            checkpoints.submit(run_dir / CHECKPOINT, host_state,
+                               {"chunk": chunk, "env_steps": env_steps})
 
     startup = round(time.time() - t_call, 3)  # until the first chunk can run
     lines = read_metrics(run_dir, start_chunk)
@@ -154,6 +159,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
                "episodes": episodes_done.tolist(), "wall_time": round(time.time() - t_start, 3),
                "startup_s": startup}
     if status == "stopped":
+        checkpoints.wait()
         return TrainedRun(summary, compiled, state)
     if status == "finished":
         summary.update(sweep_summary(compiled.evaluate(state, 99_999), compiled.dt))
@@ -165,6 +171,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
                 record_rollout(compiled.trainer.env, policy, jax.random.PRNGKey(RECORD_SEED),
                                config.record_episodes, run_dir / EPISODES)
                 write_training(lines, run_dir / TRAINING_MCAP)
+    checkpoints.wait()  # the final evaluation and the recordings ran beside the last write
     if writer:
         write_json(run_dir / SUMMARY, summary)
     return TrainedRun(summary, compiled, state)

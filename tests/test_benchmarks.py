@@ -1,7 +1,7 @@
 """The benchmarks' shared harness (``benchmarks/harness.py``), how ``env_throughput`` groups
 and compares its cells (ratios only under the same load, interleaved timing, the results file),
-how ``learning`` plans its transfer runs and reads their targets, and how ``compile_levels``
-alternates its compiles.
+how ``learning`` plans its transfer runs and reads their targets, how ``compile_levels``
+alternates its compiles, and what ``checkpoint_overlap`` writes in each mode.
 No timing is asserted (speed lives in the benchmarks themselves)."""
 import argparse
 import json
@@ -13,8 +13,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from lt_sac.checkpoint import CheckpointWriter, load_checkpoint
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # run as scripts
 
+import checkpoint_overlap  # noqa: E402
 import compile_levels  # noqa: E402
 import env_throughput  # noqa: E402
 import harness  # noqa: E402
@@ -276,9 +279,35 @@ def test_compile_levels_alternates_the_levels_and_keeps_each_levels_executable()
     assert all(set(m) == set(compile_levels.LEVELS) and min(m.values()) >= 0 for m in medians.values())
 
 
-@pytest.mark.parametrize("argv, needle", [(["--rounds", "0"], "--rounds 0"),
-                                          (["--scenario", "z"], "'z'")])
-def test_compile_levels_refuses_bad_input_before_compiling(argv, needle, capsys):
+@pytest.mark.parametrize("bench, argv, needle", [
+    (compile_levels, ["--rounds", "0"], "--rounds 0"), (compile_levels, ["--scenario", "z"], "'z'"),
+    (checkpoint_overlap, ["--chunks", "0"], "--chunks 0"),
+    (checkpoint_overlap, ["--seeds", "-1"], "--seeds -1")])
+def test_benchmarks_refuse_bad_input_before_compiling(bench, argv, needle, capsys):
     with pytest.raises(SystemExit) as info:
-        compile_levels.main(argv)
+        bench.main(argv)
     assert info.value.code == 2 and needle in capsys.readouterr().err
+
+
+class _CountingSweep:
+    """A stand-in for ``lt_sac.sweep.Sweep``: each chunk adds 1 to the state."""
+
+    hyper = None
+
+    def chunk(self, state, hyper):
+        return {"x": state["x"] + 1}, {}
+
+
+@pytest.mark.parametrize("mode", checkpoint_overlap.MODES)
+def test_checkpoint_overlap_runs_the_chunks_and_writes_each_state_in_its_mode(tmp_path, mode):
+    path = tmp_path / "c.npz"
+    state, seconds = checkpoint_overlap.time_mode(mode, _CountingSweep(), {"x": np.zeros(3)}, 4,
+                                                  path, CheckpointWriter())
+    np.testing.assert_array_equal(state["x"], np.full(3, 4.0))
+    assert seconds >= 0
+    if mode == "none":
+        assert not path.exists()
+    else:  # the last chunk's state, on disk when time_mode returns
+        loaded, meta = load_checkpoint(path, {"x": np.zeros(3)})
+        assert meta == {"chunk": 3}
+        np.testing.assert_array_equal(loaded["x"], np.full(3, 4.0))

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from lt_sac import train as cli
-from lt_sac.checkpoint import load_checkpoint, save_checkpoint, write_atomic
+from lt_sac.checkpoint import CheckpointWriter, load_checkpoint, save_checkpoint, write_atomic
 from lt_sac.config import make_config
 from lt_sac.training_loop import TrainedRun
 
@@ -159,6 +159,36 @@ def test_checkpoint_round_trip_with_an_abstract_template(tmp_path):
         assert a.dtype == b.dtype and a.shape == b.shape
         np.testing.assert_array_equal(a, b)
     assert jax.tree_util.tree_structure(loaded) == jax.tree_util.tree_structure(tree)
+
+
+def test_background_writer_saves_what_was_submitted_in_order(tmp_path):
+    writer = CheckpointWriter()
+    path = tmp_path / "c.npz"
+    tree = {"w": np.arange(4.0), "step": np.array(1)}
+    writer.submit(path, tree, {"chunk": 1})
+    tree["w"][:] = -1.0  # the caller's buffers change under the write (a donated carry)
+    writer.submit(path, {"w": np.full(4, 2.0), "step": np.array(2)}, {"chunk": 2})
+    later = {"w": np.arange(4.0), "step": np.array(1)}
+    writer.wait()
+    loaded, meta = load_checkpoint(path, later)
+    assert meta == {"chunk": 2}
+    np.testing.assert_array_equal(loaded["w"], np.full(4, 2.0))
+    writer.submit(tmp_path / "first.npz", later, {"chunk": 1})
+    later["w"][:] = -1.0
+    writer.wait()
+    loaded, _ = load_checkpoint(tmp_path / "first.npz", later)
+    np.testing.assert_array_equal(loaded["w"], np.arange(4.0))  # a copy, taken at submit
+
+
+def test_background_writer_raises_a_failed_write_once(tmp_path):
+    writer = CheckpointWriter()
+    writer.submit(tmp_path / "missing" / "c.npz", _tree(), {"chunk": 1})
+    with pytest.raises(FileNotFoundError):
+        writer.wait()
+    writer.wait()  # reported once; the writer goes on
+    writer.submit(tmp_path / "c.npz", _tree(), {"chunk": 2})
+    writer.wait()
+    assert load_checkpoint(tmp_path / "c.npz", _tree())[1] == {"chunk": 2}
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "empty"])

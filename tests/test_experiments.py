@@ -3,6 +3,7 @@ are shared between entry points, as in the full grid) and writes its table and f
 not checked (these budgets are far too small to learn); what is checked is that each table has a
 row per cell with every column, and the files exist and parse."""
 import csv
+import dataclasses
 import importlib
 import json
 import os
@@ -24,6 +25,7 @@ from experiments import generalist, scripted
 from experiments.common import (QUICK, cell, config_of, parser, read_table, setup, train_command,
                                 write_timing)
 from lt_sac import train as train_cli
+from lt_sac.fusion import observation_mismatch, observation_options
 from lt_sac.runfolder import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -269,6 +271,25 @@ def test_the_planner_that_sees_the_movers_avoids_what_the_blind_controller_hits(
     obs[beams + 4:beams + 8] = (0.4 / env.config.range_max, 0.0, 0.0, 0.0)  # a mover 0.4 m ahead
     blocked = np.asarray(act(None, jnp.asarray(obs), None))
     assert blocked[0] == -1.0 or abs(blocked[1]) > 0.2  # it stops or turns, never drives on
+
+
+def test_every_generalist_cell_is_a_valid_config_and_its_source_fits_it():
+    """Each cell's ``TrainConfig`` passes its own checks (a combination it refuses would fail only
+    after the source trained); a transfer cell's source is a cell of the grid, listed before it,
+    whose observation its actor can act on."""
+    grid = generalist.cells()
+    assert len({c.name for c in grid}) == len({c.label for c in grid}) == len(grid)
+    transfers = [c for c in grid if c.pretrained is not None]
+    assert transfers
+    for c in grid:
+        config_of(c, generalist.FULL, Path("runs"))
+    for c in transfers:
+        assert grid.index(c.pretrained) < grid.index(c)
+        source = config_of(c.pretrained, generalist.FULL, Path("runs")).env_options()
+        target = dataclasses.replace(  # as lt_sac.runfolder.with_source makes it for training
+            config_of(c, generalist.FULL, Path("runs")),
+            source_env=tuple(sorted(observation_options(source).items()))).env_options()
+        assert observation_mismatch(source, target, c.algo) == {}, c.name
 
 
 def test_generalist_only_replaces_the_named_cells_rows_in_every_table(tmp_path, monkeypatch):

@@ -9,7 +9,9 @@ import pytest
 
 import envs
 from envs import OUTCOMES
-from envs.reward import RewardParams, invalid_step, reward_terms, stagnation_counter
+from envs.reward import TERMS, RewardParams, invalid_step, reward_terms, stagnation_counter, \
+    term_names
+from envs.scene import mover_clearance, mover_positions
 
 PLAIN = RewardParams()
 F, T = False, True
@@ -238,9 +240,62 @@ def test_proximity_in_the_env_reads_the_reported_clearance():
     assert np.mean(near) > 0.01  # the term did fire
 
 
+def test_mover_proximity_reads_the_mover_clearance_alone_with_its_own_margin():
+    p = RewardParams(mode="potential", proximity=-0.2, proximity_margin=0.3, mover_proximity=-0.6,
+                     mover_proximity_margin=0.5)
+    movers = jnp.array([0.0, 0.25, 0.5, 2.0, 0.1])
+    walls = jnp.array([0.1, 0.1, 0.1, 0.1, 0.6])
+    out = reward_terms(p, jnp.float32(2.0), jnp.float32(1.99), jnp.float32(0.5), jnp.bool_(F),
+                       jnp.bool_(F), jnp.bool_(F), jnp.minimum(walls, movers), movers)
+    np.testing.assert_allclose(out["mover_proximity"], [-0.6, -0.3, 0.0, 0.0, -0.48], atol=1e-6)
+    np.testing.assert_allclose(out["proximity"], -0.2 * np.clip(1 - np.minimum(walls, movers) / 0.3,
+                                                                0, 1), atol=1e-6)
+    assert term_names(p) == TERMS + ("proximity", "mover_proximity")
+    assert term_names(p._replace(proximity=0.0)) == TERMS + ("mover_proximity",)
+    assert "mover_proximity" not in terms(RewardParams(mode="potential"), d_prev=2.0, d_now=1.99,
+                                          heading=0.5)
+
+
+@pytest.mark.slow
+def test_mover_proximity_in_the_env_fires_near_movers_only():
+    """On (f) the term is the margin's penalty on each robot's clearance to its nearest mover
+    (recomputed from the scene, steps that did not end an episode); on (a), which has no movers,
+    it never fires."""
+    f = envs.make("f", reward="potential", mover_proximity_reward=-0.5, mover_proximity_margin=0.6,
+                  episode_pairs=8)
+    assert "reward_mover_proximity" in f.metric_keys and "reward_proximity" not in f.metric_keys
+
+    def mover_gap(state):
+        sim = state.pipeline_state
+        centres = mover_positions(f.scene(sim).movers, sim.mover_offset, sim.step * f.config.dt)
+        return mover_clearance(f.scene(sim).movers, centres, sim.pose[0], sim.pose[1]) \
+            - f.config.robot_radius
+
+    step, gap = jax.jit(jax.vmap(f.step)), jax.jit(jax.vmap(mover_gap))
+    state = jax.vmap(f.reset)(jax.random.split(jax.random.key(5), 256))
+    fired = []
+    for t in range(40):
+        state = step(state, jnp.tile(jnp.array([0.5, 0.3]), (256, 1)))
+        m, going = state.metrics, np.asarray(state.done) == 0
+        expected = -0.5 * np.clip(1 - np.asarray(gap(state)) / 0.6, 0, 1)
+        np.testing.assert_allclose(np.asarray(m["reward_mover_proximity"])[going],
+                                   expected[going], atol=1e-5)
+        parts = sum(np.asarray(m[k]) for k in f.metric_keys if k.startswith("reward_"))
+        np.testing.assert_allclose(state.reward, parts, atol=1e-5)
+        fired.append(expected[going] < 0)
+    assert np.mean(np.concatenate(fired)) > 0.01
+    a = envs.make("a", reward="potential", mover_proximity_reward=-0.5, episode_pairs=8)
+    state = jax.vmap(a.reset)(jax.random.split(jax.random.key(5), 64))
+    for t in range(20):
+        state = jax.jit(jax.vmap(a.step))(state, jnp.tile(jnp.array([0.5, 0.3]), (64, 1)))
+        assert np.all(np.asarray(state.metrics["reward_mover_proximity"]) == 0)
+
+
 @pytest.mark.parametrize("options, needle", [
     (dict(proximity_reward=0.1), "proximity_reward = 0.1 must be <= 0"),
     (dict(proximity_margin=0.0), "proximity_margin = 0.0 must be > 0"),
+    (dict(mover_proximity_reward=0.2), "mover_proximity_reward = 0.2 must be <= 0"),
+    (dict(mover_proximity_margin=-1.0), "mover_proximity_margin = -1.0 must be > 0"),
 ])
 def test_bad_proximity_options_are_named(options, needle):
     with pytest.raises(ValueError, match=needle):
