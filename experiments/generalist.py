@@ -67,11 +67,10 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
 - what (f)'s movers need beyond that cell: its critics seeing the movers' positions and velocities
   too (``privileged`` movers); a penalty near movers with a wider margin (``MOVER_PROXIMITY``);
   128 x 2 and 96 x 2 networks for the same 700 k steps (is it capacity?), 96 x 2 for 600 k
-  (within the 10 minutes?); and
-  the movers-only learner with the last 2 actions as a source (its run 0) whose policy the 3-in-7
-  learner fuses with its own (``t-sac``, FPTM): the paper's transfer, from a specialist in movers
-  to the generalist. (``ft-sac`` from it is refused: its critics would be the source's, and the
-  critics' privileged inputs need critics of their own.)
+  (within the 10 minutes?); and the movers-only learner with the last 2 actions as a source (its
+  run 0) whose policy the 3-in-7 learner fuses with its own (``t-sac``, FPTM): the paper's
+  transfer, from a specialist in movers to the generalist. (``ft-sac`` from it is refused: its
+  critics would be the source's, and the critics' privileged inputs need critics of their own.)
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -270,6 +269,7 @@ def cells(quick: bool = False) -> list[Cell]:
     best = grid[-3]  # 3 of 7 movers layouts, 700 k steps, uniform
     actions2 = (("action_history", 2),)
     longer = LEANER_LOOP + (("total_steps", 850_000),)
+    hidden96 = (("hidden", (96, 96)),)
     grid += [dataclasses.replace(
         best, name=best.name.replace("700k", steps) + f"-{tag}",
         label=best.label.replace("700 k", steps.replace("k", " k")) + f", {what}",
@@ -289,10 +289,8 @@ def cells(quick: bool = False) -> list[Cell]:
              "the last 2 actions, critics see the movers too"),
             ("actions2-wide", "700k", actions2, LEANER_LOOP + (("hidden", (128, 128)),),
              "the last 2 actions, 128 x 2"),
-            ("actions2-96", "700k", actions2, LEANER_LOOP + (("hidden", (96, 96)),),
-             "the last 2 actions, 96 x 2"),
-            ("actions2-96", "600k", actions2, LEANER_LOOP + (("hidden", (96, 96)),
-                                                             ("total_steps", 600_000)),
+            ("actions2-96", "700k", actions2, LEANER_LOOP + hidden96, "the last 2 actions, 96 x 2"),
+            ("actions2-96", "600k", actions2, LEANER_LOOP + hidden96 + (("total_steps", 600_000),),
              "the last 2 actions, 96 x 2"),
             ("actions2-mover-proximity", "700k", actions2 + MOVER_PROXIMITY, LEANER_LOOP,
              "the last 2 actions, mover proximity penalty"))]
@@ -302,11 +300,10 @@ def cells(quick: bool = False) -> list[Cell]:
         config=replaced(movers_only.config, LEANER_LOOP),
         label=movers_only.label + ", the last 2 actions")
     actions2_best = next(c for c in grid if c.name == best.name + "-actions2")
-    grid += [movers_expert] + [dataclasses.replace(
-        actions2_best, name=f"{actions2_best.name}-{algo}-movers", algo=algo,
+    grid += [movers_expert, dataclasses.replace(
+        actions2_best, name=f"{actions2_best.name}-t-sac-movers", algo="t-sac",
         pretrained=movers_expert, config=replaced(actions2_best.config, LEANER_LOOP),
-        label=f"{actions2_best.label}, {what} the movers-only policy")
-        for algo, what in (("t-sac", "FPTM fusion with"),)]
+        label=f"{actions2_best.label}, FPTM fusion with the movers-only policy")]
     return [grid[5]] if quick else grid
 
 
