@@ -71,6 +71,12 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   run 0) whose policy the 3-in-7 learner fuses with its own (``t-sac``, FPTM): the paper's
   transfer, from a specialist in movers to the generalist. (``ft-sac`` from it is refused: its
   critics would be the source's, and the critics' privileged inputs need critics of their own.)
+- beyond those: the learnability curriculum on the 96 x 2, 700 k cell; and the 96 x 2, 600 k
+  cell distilled from the same movers-only policy (``distill``, ``lt_sac.sac``: the generalist's
+  own actor acts alone, its mode pulled towards the specialist's action wherever its critics value
+  that action higher, with weight 0.2 and 1.0; and with weight 0.5, 1.0 and 2.0 on the layouts
+  with movers only, ``distill_where='movers'``, the weight 1.0 one also for 700 k steps), so that
+  one plain network carries both skills.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -292,6 +298,8 @@ def cells(quick: bool = False) -> list[Cell]:
             ("actions2-96", "700k", actions2, LEANER_LOOP + hidden96, "the last 2 actions, 96 x 2"),
             ("actions2-96", "600k", actions2, LEANER_LOOP + hidden96 + (("total_steps", 600_000),),
              "the last 2 actions, 96 x 2"),
+            ("actions2-96-curriculum", "700k", actions2, LEANER_LOOP + hidden96 + learn,
+             "the last 2 actions, 96 x 2, curriculum"),
             ("actions2-mover-proximity", "700k", actions2 + MOVER_PROXIMITY, LEANER_LOOP,
              "the last 2 actions, mover proximity penalty"))]
     movers_only = next(c for c in grid if c.name.startswith("generalist-movers-hard-"))
@@ -304,6 +312,21 @@ def cells(quick: bool = False) -> list[Cell]:
         actions2_best, name=f"{actions2_best.name}-t-sac-movers", algo="t-sac",
         pretrained=movers_expert, config=replaced(actions2_best.config, LEANER_LOOP),
         label=f"{actions2_best.label}, FPTM fusion with the movers-only policy")]
+    within = next(c for c in grid if c.name == f"{best.name.replace('700k', '600k')}-actions2-96")
+    grid += [dataclasses.replace(
+        within, name=f"{within.name}-distill-movers" + (f"-{weight:g}" if weight != 0.2 else "")
+        + ("-on-movers" if where == "movers" else ""),
+        algo="distill", pretrained=movers_expert, config=replaced(within.config, (
+            ("distill", weight), ("distill_where", where))),
+        label=f"{within.label}, distilled from the movers-only policy (weight {weight:g}"
+              + (", on layouts with movers only)" if where == "movers" else ")"))
+        for weight, where in ((0.2, "everywhere"), (1.0, "everywhere"), (1.0, "movers"),
+                              (0.5, "movers"), (2.0, "movers"))]
+    distilled = next(c for c in grid if c.name.endswith("-distill-movers-1-on-movers"))
+    grid += [dataclasses.replace(
+        distilled, name=distilled.name.replace("600k", "700k"),
+        label=distilled.label.replace("600 k", "700 k"),
+        config=replaced(distilled.config, (("total_steps", 700_000),)))]
     return [grid[5]] if quick else grid
 
 

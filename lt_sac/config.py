@@ -18,7 +18,8 @@ from lt_sac.sac import Hyper
 
 ALGOS = ("sac", "l-sac") + TRANSFER_ALGOS
 LAYER_NORMS = ("none", "critic", "actor", "both")
-SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max")
+DISTILL_WHERE = ("everywhere", "movers")
+SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max", "distill")
 PROGRAMS = ("init", "chunk", "evaluation")
 """The programs a run compiles (``lt_sac.sweep.Sweep``), which ``quick_compile`` can name."""
 
@@ -30,8 +31,9 @@ class TrainConfig:
     algo: str = "sac"
     """[P] 'sac' (raw scan, plain reward), 'l-sac' (BIOM), 't-sac' (FPTM, raw), 'lt-sac' (FPTM +
     BIOM + IBRM), 'ft-sac', 'f-sac' (initialised from the pretrained run; f-sac freezes the first
-    ``frozen_layers``), 'zero-shot' (the pretrained policy, no training), 'residual' [O]
-    (lt_sac.fusion). Transfer algorithms need ``pretrained``."""
+    ``frozen_layers``), 'zero-shot' (the pretrained policy, no training), 'residual' [O],
+    'distill' [O] (a new actor distilled towards the pretrained one where the critics prefer its
+    action; lt_sac.fusion). Transfer algorithms need ``pretrained``."""
     pretrained: Optional[str] = None
     """Run folder of the source run (an ordinary ``python -m lt_sac.train`` run)."""
     source_env: tuple = ()
@@ -78,6 +80,14 @@ class TrainConfig:
     init_alpha: float = 0.2  # [P]
     w_min: float = 0.0  # fusion clamp (transfer algorithms)
     w_max: float = 1.0
+    distill: float = 0.2
+    """[O] algo 'distill': weight of the Q-filtered distillation term relative to the critics'
+    mean |Q| (``lt_sac.sac.distillation_loss``; 0.2 on the squared distance summed over the 2
+    action dimensions is TD3+BC's alpha = 2.5 on their mean)."""
+    distill_where: str = "everywhere"
+    """[O] algo 'distill': where the term applies beside the critics' filter: 'everywhere', or
+    'movers' (only on the transitions of layouts with moving obstacles: a movers specialist's
+    domain; an ``envs.NavEnv`` pool's scenes)."""
     max_grad_norm: Optional[float] = None
     """Global-norm gradient clipping; None: off."""
     layer_norm: str = "none"
@@ -161,6 +171,14 @@ class TrainConfig:
         if not 0 <= self.w_min <= self.w_max <= 1:
             raise ValueError(f"fusion clamp w_min = {self.w_min}, w_max = {self.w_max} must "
                              f"satisfy 0 <= w_min <= w_max <= 1")
+        if not self.distill >= 0:
+            raise ValueError(f"distill = {self.distill} must be >= 0")
+        if self.distill_where not in DISTILL_WHERE:
+            raise ValueError(f"distill_where = {self.distill_where!r} is unknown; allowed: "
+                             f"{', '.join(DISTILL_WHERE)}")
+        if self.distill_where != "everywhere" and self.algo != "distill":
+            raise ValueError(f"distill_where = {self.distill_where!r} applies to algo 'distill', "
+                             f"not {self.algo!r}")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm = {self.max_grad_norm} must be > 0 or None")
         if not isinstance(self.quick_compile, tuple) or \
@@ -300,6 +318,7 @@ ALGO_ENV = {
     "f-sac": {"reward": "plain"},
     "zero-shot": {"reward": "plain"},
     "residual": {"reward": "plain"},
+    "distill": {"observation": "raw", "reward": "plain"},
 }
 INHERIT_OBSERVATION = ("ft-sac", "f-sac", "zero-shot", "residual")
 """Algorithms that see what their pretrained run saw (its observation options)."""

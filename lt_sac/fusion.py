@@ -13,6 +13,10 @@
 - ``f-sac``: the same with the first ``frozen_layers`` layers (default 1, the input layer: the
   LiDAR feature extractor) of actor and critics frozen.
 - ``zero-shot``: the pretrained policy evaluated unchanged (fusion with ``w = 1``, no training).
+- ``distill`` (ours): a new tanh-Gaussian actor and new critics, trained by SAC with the frozen
+  pretrained actor as a teacher (``lt_sac.sac.distillation_loss``: the new actor's mode is pulled
+  towards the teacher's action where the critics judge it better). The new actor acts alone, in
+  training and after it, so what is exported is one plain network.
 """
 from __future__ import annotations
 
@@ -26,7 +30,7 @@ from lt_sac.policy import deterministic_action, sample_action
 from lt_sac.sac import Agent, gaussian_agent
 
 FUSION_ALGOS = ("t-sac", "lt-sac", "zero-shot")
-TRANSFER_ALGOS = FUSION_ALGOS + ("ft-sac", "f-sac", "residual")
+TRANSFER_ALGOS = FUSION_ALGOS + ("ft-sac", "f-sac", "residual", "distill")
 OBSERVATION_FIELDS = ("observation", "regions", "region_edges", "history", "action_history",
                       "obs_beams", "n_beams", "fov", "range_max")
 """Env options that shape the observation: a pretrained actor only fits a target that matches."""
@@ -47,7 +51,7 @@ def observation_options(env_options: dict) -> dict:
     return {k: env_options[k] for k in OBSERVATION_FIELDS if k in env_options}
 
 
-STACKING_ALGOS = FUSION_ALGOS + ("residual",)
+STACKING_ALGOS = FUSION_ALGOS + ("residual", "distill")
 """Algorithms whose pretrained actor acts beside the new one, so the target may stack more scans
 (``history``) than the source: the source actor sees the newest of them (``source_view``)."""
 
@@ -165,6 +169,9 @@ def transfer_agent(algo: str, pre: Pretrained, obs_size: int, action_size: int, 
         return fusion_agent(pre.actor, obs_size, action_size, hidden, fixed_weight=1.0, view=view)
     if algo == "residual":
         return residual_agent(pre.actor, obs_size, action_size, hidden, view=view)
+    if algo == "distill":
+        return gaussian_agent(obs_size, action_size, tuple(hidden))._replace(
+            teacher=lambda obs: deterministic_action(pre.actor, view(obs)))
     if tuple(hidden) != tuple(pre.hidden):
         raise ValueError(f"{algo} starts from the pretrained networks, so hidden = {tuple(hidden)} "
                          f"must equal the pretrained run's {tuple(pre.hidden)}")

@@ -59,6 +59,8 @@ def nstep_batch(data: dict, rows: jnp.ndarray, gamma: jnp.ndarray) -> dict:
              "terminated": jnp.sum(alive * d, axis=1), "truncated": u[:, 0], "steps": steps}
     if "state" in data:  # the privileged features go with their observations
         batch.update(state=data["state"][first], next_state=data["next_state"][end])
+    if "teach" in data:  # the distillation gate of the first transition (lt_sac.trainer)
+        batch["teach"] = data["teach"][first]
     return batch
 
 

@@ -23,6 +23,15 @@ target is built from the second half, ``y = r + gamma^steps (1 - terminated) (mi
 batch; the actor's loss applies the critics with their running statistics. ``target_critic`` is
 kept equal to the critics (no Polyak average), so the state has one shape for both variants.
 
+Distillation (``agent.teacher``, the ``distill`` algorithm of ``lt_sac.fusion``): the actor loss
+gains ``distill * mean|Q| * mean(1[Q(s, a_teacher) > Q(s, a_new)] ||mode(s) - a_teacher||^2)``
+(``distillation_loss``): the student's deterministic action is pulled towards the frozen
+teacher's only where the critics judge the teacher's action better (the Q-filter of Nair et al.,
+ICRA 2018, on the kickstarting loss of Schmitt et al., 2018), scaled by the critics' mean |Q| as
+TD3+BC scales its behaviour-cloning term (Fujimoto and Gu, 2021), so that ``distill`` does not
+depend on the reward's scale. The student acts alone; the teacher is a constant of the compiled
+step, never trained.
+
 Privileged critic inputs (an asymmetric actor-critic, Pinto et al., RSS 2018;
 ``envs.privileged``): when the batch holds ``state`` and ``next_state``, every ``Q(s, .)`` above
 reads ``concat(s, state)`` and every ``Q(s', .)`` ``concat(s', next_state)`` (``critic_input``),
@@ -57,6 +66,7 @@ class Hyper(NamedTuple):
     init_alpha: jnp.ndarray  # initial temperature
     w_min: jnp.ndarray  # fusion weight clamp (FPTM only)
     w_max: jnp.ndarray
+    distill: jnp.ndarray  # weight of the distillation term (``distillation_loss``; teacher only)
 
 
 class Agent(NamedTuple):
@@ -65,7 +75,8 @@ class Agent(NamedTuple):
     ``weights(params, obs, hyper) -> w(s)`` for fusion policies (None otherwise);
     ``init_params(params) -> params`` replaces freshly initialised ``SACParams`` (transfer by
     initialisation); ``trainable`` / ``critic_trainable``: None, or pytrees of 0/1 like the
-    actor's / critics' parameters (0 = frozen)."""
+    actor's / critics' parameters (0 = frozen); ``teacher(obs) -> action``: a frozen policy whose
+    actions the actor is distilled towards (``distillation_loss``; None: no distillation)."""
 
     init: Callable[[jax.Array], Any]
     sample: Callable[..., tuple[jnp.ndarray, jnp.ndarray]]
@@ -74,6 +85,7 @@ class Agent(NamedTuple):
     init_params: Optional[Callable[[Any], Any]] = None
     trainable: Optional[Any] = None
     critic_trainable: Optional[Any] = None
+    teacher: Optional[Callable[[jnp.ndarray], jnp.ndarray]] = None
 
 
 class SACParams(NamedTuple):
@@ -159,6 +171,32 @@ def sac_init(key: jax.Array, agent: Agent, obs_size: int, action_size: int,
                                adam_init(log_alpha))
 
 
+ACTOR_DIAGNOSTICS = ("actor_loss", "alpha_loss", "entropy")
+"""Diagnostics of the actor and temperature step (NaN when ``update_actor`` skips it)."""
+DISTILL_KEYS = ("distill_share", "distill_gap")
+"""Diagnostics of distillation: the share of the batch where the teacher's action is judged better,
+and the mean squared distance (over the action's dimensions, summed) of the student's mode to it."""
+
+
+def distillation_loss(q: jnp.ndarray, q_teacher: jnp.ndarray, mode: jnp.ndarray,
+                      teacher_action: jnp.ndarray,
+                      where: Optional[jnp.ndarray] = None) -> tuple[jnp.ndarray, dict]:
+    """The Q-filtered distillation term of a batch of B: ``mean|q| * mean(1[q_teacher > q]
+    ||mode - teacher_action||^2)`` with ``q`` (B,) the critics' value of the actor's sampled
+    action, ``q_teacher`` (B,) of the teacher's, ``mode`` and ``teacher_action`` (B, A); ``where``
+    (B,) of 0/1, when given, keeps the term to the rows marked 1 (the teacher's domain). The
+    filter and the scale are constants of the gradient, which reaches ``mode`` only. Returns the
+    term and ``DISTILL_KEYS``."""
+    better = (q_teacher > q).astype(jnp.float32)
+    if where is not None:
+        better = better * where
+    better = jax.lax.stop_gradient(better)
+    gap = jnp.sum(jnp.square(mode - jax.lax.stop_gradient(teacher_action)), axis=-1)
+    scale = jax.lax.stop_gradient(jnp.mean(jnp.abs(q)))
+    return scale * jnp.mean(better * gap), {"distill_share": jnp.mean(better),
+                                            "distill_gap": jnp.mean(jax.lax.stop_gradient(gap))}
+
+
 def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array, hyper: Hyper,
                agent: Agent, target_entropy: float, max_grad_norm: Optional[float] = None,
                update_actor: bool | jnp.ndarray = True, crossq: bool = False):
@@ -166,10 +204,10 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
     then the target update (CrossQ with ``crossq``: no target critics).
 
     ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs``, ``terminated``, ``truncated``
-    (and optionally ``steps``, and ``state`` / ``next_state``: privileged features that the
-    critics see after the observation, ``critic_input``, and the actor never does) with leading
-    axis B. Returns new params, optimiser state and a dict
-    of scalar diagnostics."""
+    (and optionally ``steps``; ``state`` / ``next_state``: privileged features that the critics
+    see after the observation, ``critic_input``, and the actor never does; ``teach``: 0/1 per
+    row, where a teacher's distillation term applies) with leading axis B. Returns new params,
+    optimiser state and a dict of scalar diagnostics."""
     k_next, k_actor = jax.random.split(key)
     alpha = jnp.exp(params.log_alpha)
 
@@ -207,11 +245,18 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
     def actor_loss(a):
         action, logp = agent.sample(a, batch["obs"], k_actor, hyper)
         q = jnp.min(critic_apply(critic, seen, action), axis=0)
-        return jnp.mean(alpha * logp - q), logp
+        loss = jnp.mean(alpha * logp - q)
+        if agent.teacher is None:
+            return loss, (logp, {})
+        teacher_action = agent.teacher(batch["obs"])
+        q_teacher = jnp.min(critic_apply(critic, seen, teacher_action), axis=0)
+        distill, diag = distillation_loss(q, q_teacher, agent.act(a, batch["obs"], hyper),
+                                          teacher_action, batch.get("teach"))
+        return loss + hyper.distill * distill, (logp, diag)
 
     def actor_step(operand):
         actor, actor_opt, log_alpha, alpha_opt = operand
-        (a_loss, logp), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(actor)
+        (a_loss, (logp, distilled)), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(actor)
         if agent.trainable is not None:
             a_grads = jax.tree_util.tree_map(lambda g, m: g * m, a_grads, agent.trainable)
         actor, actor_opt = adam_update(a_grads, actor_opt, actor, hyper.lr,
@@ -219,21 +264,23 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
         entropy_gap = jax.lax.stop_gradient(jnp.mean(logp) + target_entropy)
         alpha_loss, alpha_grad = jax.value_and_grad(lambda la: -la * entropy_gap)(log_alpha)
         log_alpha, alpha_opt = adam_update(alpha_grad, alpha_opt, log_alpha, hyper.lr)
-        return (actor, actor_opt, log_alpha, alpha_opt), (a_loss, alpha_loss, -jnp.mean(logp))
+        return (actor, actor_opt, log_alpha, alpha_opt), {
+            "actor_loss": a_loss, "alpha_loss": alpha_loss, "entropy": -jnp.mean(logp),
+            **distilled}
 
     def actor_skip(operand):
-        return operand, (jnp.float32(jnp.nan),) * 3
+        keys = ACTOR_DIAGNOSTICS + (DISTILL_KEYS if agent.teacher is not None else ())
+        return operand, {k: jnp.float32(jnp.nan) for k in keys}
 
     operand = (params.actor, opt.actor, params.log_alpha, opt.alpha)
     if update_actor is True:
         out = actor_step(operand)
     else:
         out = jax.lax.cond(update_actor, actor_step, actor_skip, operand)
-    (actor, actor_opt, log_alpha, alpha_opt), (a_loss, alpha_loss, entropy) = out
+    (actor, actor_opt, log_alpha, alpha_opt), actor_diagnostics = out
 
     target_critic = critic if crossq else jax.tree_util.tree_map(
         lambda t, c: hyper.tau * c + (1 - hyper.tau) * t, params.target_critic, critic)
-    diagnostics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": alpha_loss,
-                   "alpha": alpha, "q": q_mean, "entropy": entropy}
+    diagnostics = {"critic_loss": c_loss, "alpha": alpha, "q": q_mean, **actor_diagnostics}
     return (SACParams(actor, critic, target_critic, log_alpha),
             SACOptState(actor_opt, critic_opt, alpha_opt), diagnostics)

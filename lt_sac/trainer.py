@@ -28,6 +28,10 @@ stored with every transition (``state``, ``next_state``) and seen by the critics
 (``lt_sac.sac``), for every algorithm whose critics are its own (not FT-SAC's or F-SAC's, which
 start from the source's).
 
+Algo ``distill`` with ``distill_where='movers'`` stores with every transition ``teach``, whether
+the layout its observation belongs to has a moving obstacle (``distill_scenes``), and the
+distillation term applies to those rows only (``lt_sac.sac.distillation_loss``).
+
 Any brax ``Env`` with a flat observation trains: ``terminated = done * (1 - truncation)`` uses
 ``info["truncation"]`` when the env has it; outcome counts use ``info["outcome"]`` when present
 (``envs.OUTCOMES`` codes).
@@ -49,13 +53,13 @@ from lt_sac.normalize import RunningStats, init_stats, update_stats
 from lt_sac.nstep import nstep_sample
 from lt_sac.runfolder import load_pretrained, with_source
 from lt_sac.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
-from lt_sac.sac import (Agent, Hyper, SACOptState, SACParams, gaussian_agent, sac_init, sac_update,
-                        with_obs_stats)
+from lt_sac.sac import (ACTOR_DIAGNOSTICS, DISTILL_KEYS, Agent, Hyper, SACOptState, SACParams,
+                        gaussian_agent, sac_init, sac_update, with_obs_stats)
 
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy")
-MEAN_KEYS = LOSS_KEYS + ("fusion_w_mean", "fusion_w_std")
+MEAN_KEYS = LOSS_KEYS + ("fusion_w_mean", "fusion_w_std") + DISTILL_KEYS
 """Chunk metrics averaged over iterations (the others are summed)."""
-ACTOR_KEYS = ("actor_loss", "alpha_loss", "entropy")
+ACTOR_KEYS = ACTOR_DIAGNOSTICS + DISTILL_KEYS
 """Diagnostics of the actor step: NaN on updates that skip it (``actor_every``), averaged over
 the updates that took it."""
 
@@ -94,9 +98,11 @@ class Trainer(NamedTuple):
     ``act``; every normalisation is carried by the parameters, only read)."""
 
 
-def _transition(state: State, action, next_state: State) -> dict:
+def _transition(state: State, action, next_state: State,
+                teach_scenes: Optional[jnp.ndarray] = None) -> dict:
     """The replay row of one step; with the env's ``info["privileged"]`` also ``state`` and
-    ``next_state``, the critics' extra inputs of ``obs`` and ``next_obs``."""
+    ``next_state``, the critics' extra inputs of ``obs`` and ``next_obs``; with ``teach_scenes``
+    (``distill_scenes``) also ``teach``, that of the scene ``obs`` belongs to."""
     truncated = next_state.info.get("truncation", jnp.zeros_like(next_state.done))
     truncated = truncated.astype(jnp.float32) * next_state.done
     row = {"obs": state.obs, "action": action, "reward": next_state.reward,
@@ -104,7 +110,22 @@ def _transition(state: State, action, next_state: State) -> dict:
            "truncated": truncated}
     if "privileged" in state.info:
         row.update(state=state.info["privileged"], next_state=next_state.info["privileged"])
+    if teach_scenes is not None:
+        row["teach"] = teach_scenes[state.pipeline_state.scene_id]
     return row
+
+
+def distill_scenes(env: Env, config: TrainConfig) -> Optional[jnp.ndarray]:
+    """(S,) 1.0 for the layouts of ``env``'s pool where distillation applies
+    (``config.distill_where``): 'movers', those with a moving obstacle; None for 'everywhere'.
+    Raises ValueError for an env without a pool of scenes (a NavEnv's)."""
+    if config.distill_where == "everywhere":
+        return None
+    if not hasattr(env, "scenes"):
+        raise ValueError(f"distill_where = {config.distill_where!r} reads the layouts of an "
+                         f"envs.NavEnv pool; {type(env).__name__} has none")
+    active = jnp.asarray(env.scenes.movers.active)
+    return jnp.any(active.reshape(active.shape[0], -1), axis=-1).astype(jnp.float32)
 
 
 def privileged_size(env: Env) -> int:
@@ -171,6 +192,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
     target_entropy = -float(action_size)
     n = config.num_envs
     n_scenes = _pool_size(env, config)
+    teach_scenes = distill_scenes(env, config)
     step_envs = jax.vmap(env.step)
 
     def observed(state: TrainState) -> TrainState:
@@ -190,7 +212,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         next_env = step_envs(state.env_state, action)
         returns = state.episode_return + next_env.reward
         stats = _episode_stats(next_env, returns)
-        transition = _transition(state.env_state, action, next_env)
+        transition = _transition(state.env_state, action, next_env, teach_scenes)
         state = state._replace(env_state=next_env, buffer=replay_insert(state.buffer, transition),
                                episode_return=jnp.where(next_env.done > 0, 0.0, returns))
         return with_curriculum(state), transition, stats
@@ -214,8 +236,8 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         params, opt = sac_init(k_sac, agent, obs_size, action_size, hidden, hyper,
                                config.critic_layer_norm, stats, config.crossq, state_size)
         env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
-        example = _transition(jax.tree_util.tree_map(lambda x: x[0], env_state),
-                              jnp.zeros(action_size), jax.tree_util.tree_map(lambda x: x[0], env_state))
+        first = jax.tree_util.tree_map(lambda x: x[0], env_state)
+        example = _transition(first, jnp.zeros(action_size), first, teach_scenes)
         counts = init_counts(n_scenes) if config.curriculum != "uniform" else None
         state = TrainState(params, opt, env_state, jnp.zeros(n), replay_init(example, config.buffer_size),
                            key, jnp.zeros((), jnp.int32), stats, counts)

@@ -48,6 +48,9 @@ CASES = [  # (argv, text the message must contain)
     (["--set", "lr"], "'lr'"),  # no '='
     (["--set", "gamma=1.5"], "gamma = 1.5"),
     (["--set", "lr_end=2"], "lr_end = 2"),
+    (["--set", "distill=-1"], "distill = -1"),
+    (["--set", 'distill_where="walls"'], "'walls' is unknown"),
+    (["--set", 'distill_where="movers"'], "applies to algo 'distill'"),
     (["--env", "no_such_option=1"], "no_such_option"),
     (["--env", "reward=nope"], "'nope'"),
     (["--scenario", "z"], "'z'"),

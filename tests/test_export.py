@@ -48,6 +48,7 @@ CASES = {  # name: TrainConfig fields; "pretrained" names another case
     "residual": dict(algo="residual", scenario="a", hidden=(8,), pretrained="src-raw", env=SHORT),
     "zero-shot": dict(algo="zero-shot", scenario="e", hidden=(8,), pretrained="src-biom", env=SHORT),
     "ft-sac": dict(algo="ft-sac", scenario="b", hidden=(16, 16), pretrained="src-raw", env=SHORT),
+    "distill": dict(algo="distill", scenario="b", hidden=(8,), pretrained="src-raw", env=SHORT),
     "actions": dict(algo="sac", scenario="c", hidden=(8,),  # and critics with privileged inputs
                     env={"action_history": 2, "randomize": (("latency", 0, 2),), "reward": "geodesic",
                          "privileged": ("geodesic", "fidelity"), "wheel_limited_actions": True,
@@ -127,6 +128,7 @@ PARITY = [("src-raw", 0, "ccw-inf"), pytest.param("t-sac", 1, "cw-zero", marks=S
           pytest.param("residual", 0, "ccw-zero", marks=SLOW),
           pytest.param("zero-shot", 0, "cw-zero", marks=SLOW),
           pytest.param("ft-sac", 0, "ccw-inf", marks=SLOW),
+          pytest.param("distill", 0, "ccw-zero", marks=SLOW),
           pytest.param("actions", 0, "cw-zero", marks=SLOW)]
 
 
@@ -177,6 +179,8 @@ def test_the_file_carries_biom_regions_and_a_fixed_weight(exported):
     assert biom.meta["observation"]["region_edges"][0] == [-22.5, 22.5]  # dynamic: (e) has movers
     zero = parse_policy(exported("zero-shot").arrays)
     assert zero.meta["policy"]["fixed_weight"] == 1.0 and zero.fusion is None
+    distilled = parse_policy(exported("distill").arrays)  # one plain network: the teacher stays
+    assert distilled.meta["policy"]["combine"] == "plain" and distilled.source is None
 
 
 def test_runs_of_a_sweep_export_their_own_networks(run_folder, exported):

@@ -1,5 +1,6 @@
 """Policy transfer (lt_sac.fusion): the FPTM blend, the clamp, frozen pretrained parameters, the
 FT-SAC / F-SAC initialisations, compatibility errors, and every transfer algorithm training."""
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -19,7 +20,8 @@ from lt_sac.nn import mlp_init
 from lt_sac.policy import deterministic_action
 from lt_sac.runfolder import (CHECKPOINT, CONFIG, SavedConfig, load_pretrained, read_config,
                               with_source, write_config)
-from lt_sac.trainer import make_trainer
+from lt_sac.sac import distillation_loss
+from lt_sac.trainer import _transition, distill_scenes, make_trainer
 from conftest import TINY
 
 
@@ -49,8 +51,8 @@ def biom_source(tmp_path_factory):
 
 
 def _target(algo, source, **kw):
-    return make_config("fast", algo=algo, scenario="b", pretrained=str(source),
-                       total_steps=64 + 2 * 80, **{**TINY, **kw})
+    return make_config("fast", algo=algo, pretrained=str(source),
+                       total_steps=64 + 2 * 80, **{**TINY, "scenario": "b", **kw})
 
 
 def _trained(config, chunks=2):
@@ -108,6 +110,62 @@ def test_t_sac_trains_and_leaves_the_pretrained_actor_untouched(raw_source):
                                   deterministic_action(pre.actor, obs))
     assert 0.0 <= float(metrics["fusion_w_mean"]) <= 1.0
     assert np.isfinite(float(metrics["fusion_w_std"]))
+
+
+def test_distillation_loss_is_filtered_by_the_critics_and_scaled_by_their_mean_q():
+    q = jnp.array([1.0, -2.0, 3.0])
+    q_teacher = jnp.array([2.0, -3.0, 3.0])  # better on row 0 only (a tie is not better)
+    mode = jnp.array([[0.5, -0.5], [0.1, 0.2], [0.9, 0.9]])
+    teacher = jnp.array([[0.0, 0.5], [0.8, -0.8], [-0.9, 0.9]])
+    loss, diag = distillation_loss(q, q_teacher, mode, teacher)
+    gap0 = 0.5 ** 2 + 1.0 ** 2
+    np.testing.assert_allclose(loss, 2.0 * gap0 / 3, rtol=1e-6)  # mean |q| = 2, one row of 3
+    np.testing.assert_allclose(diag["distill_share"], 1 / 3, rtol=1e-6)
+    gaps = np.sum((np.asarray(mode) - np.asarray(teacher)) ** 2, axis=-1)
+    np.testing.assert_allclose(diag["distill_gap"], gaps.mean(), rtol=1e-6)
+    grads = jax.grad(lambda q_, m, t: distillation_loss(q_, q_teacher, m, t)[0],
+                     argnums=(0, 1, 2))(q, mode, teacher)
+    np.testing.assert_array_equal(grads[0], 0.0)  # the filter and the scale are constants
+    np.testing.assert_array_equal(grads[2], 0.0)  # the teacher is never trained
+    np.testing.assert_allclose(grads[1][0], 2.0 * 2.0 * (mode[0] - teacher[0]) / 3, rtol=1e-6)
+    np.testing.assert_array_equal(grads[1][1:], 0.0)
+    outside, diag = distillation_loss(q, q_teacher, mode, teacher, jnp.array([0.0, 1.0, 1.0]))
+    assert float(outside) == 0.0 and float(diag["distill_share"]) == 0.0  # row 0 is outside
+    inside, _ = distillation_loss(q, q_teacher, mode, teacher, jnp.array([1.0, 0.0, 1.0]))
+    np.testing.assert_allclose(inside, loss, rtol=1e-6)
+
+
+def test_distill_where_movers_marks_exactly_the_layouts_with_movers(raw_source):
+    env_options = (("worlds", "walls,movers"), ("random_layouts", 6), ("episode_pairs", 16))
+    config = _target("distill", raw_source, scenario="random", distill_where="movers",
+                     env=env_options)
+    trainer = make_trainer(config)
+    flags = distill_scenes(trainer.env, config)
+    np.testing.assert_array_equal(flags, [0, 1, 0, 1, 0, 1])  # layout i is family i % 2
+    state = trainer.env.reset(jax.random.PRNGKey(0))
+    for scene in range(6):
+        at = state.replace(pipeline_state=state.pipeline_state._replace(scene_id=jnp.int32(scene)))
+        row = _transition(at, jnp.zeros(2), at, flags)
+        assert float(row["teach"]) == scene % 2
+    assert distill_scenes(trainer.env, dataclasses.replace(config, distill_where="everywhere")) \
+        is None
+
+
+@pytest.mark.slow
+def test_distill_pulls_the_new_actor_towards_the_teacher_where_the_critics_prefer_it(raw_source):
+    pre = load_pretrained(raw_source)
+    gaps, shares = {}, {}
+    for weight in (0.0, 50.0):
+        config = _target("distill", raw_source, distill=weight)
+        trainer, start, state, metrics = _trained(config, chunks=3)
+        assert set(start.params.actor[0]) == set(pre.actor[0])  # a plain actor of its own
+        obs = state.buffer.data["obs"][:state.buffer.size]
+        student = trainer.agent.act(state.params.actor, obs, config.hyper())
+        gaps[weight] = float(jnp.mean(jnp.sum((student - deterministic_action(pre.actor, obs)) ** 2,
+                                              axis=-1)))
+        shares[weight] = float(metrics["distill_share"])
+    assert gaps[50.0] < 0.5 * gaps[0.0], gaps
+    assert 0.0 < shares[50.0] < 1.0, shares  # the filter passes some of the batch, not all
 
 
 @pytest.mark.slow
