@@ -14,8 +14,8 @@ robin, so that a change of background load hits all of them alike.
 Load: per repeat, the 1-min load average before and after it, the CPU seconds this process got
 per wall second (``cpu_share``: about the cores it used), and the cores that OTHER processes kept
 busy (``other_cores_busy``: the machine's busy CPU time from /proc/stat, less this process's, per
-wall second; None off Linux). A low ``cpu_share`` alone is not contention: XLA runs some ops on
-one thread.
+wall second; None off Linux; the hypervisor's steal counts, ``stolen_cores_repeats`` is that part
+alone). A low ``cpu_share`` alone is not contention: XLA runs some ops on one thread.
 
 Ratios (``comparisons``): the two cells of a pair must have been timed under the same load, within
 ``LOAD_TOLERANCE``: the means over their repeats of the 1-min load average (each repeat's start
@@ -60,15 +60,17 @@ def int_list(text: str) -> tuple[int, ...]:
 
 
 # ------------------------------------------------------------------------------------ timing
-def busy_cpu_seconds() -> float | None:
-    """CPU seconds all processes have spent busy since boot (Linux /proc/stat), or None."""
+def cpu_seconds(stat: str = "/proc/stat") -> tuple[float, float] | tuple[None, None]:
+    """(CPU seconds busy, of which stolen by the hypervisor) since boot, all processes (Linux
+    ``/proc/stat``'s first line), or (None, None)."""
     try:
-        with open("/proc/stat") as f:
+        with open(stat) as f:
             fields = [int(v) for v in f.readline().split()[1:]]
     except (OSError, ValueError):
-        return None
+        return None, None
     idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
-    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return (sum(fields[:8]) - idle) / tick, (fields[7] if len(fields) > 7 else 0) / tick
 
 
 def compile_ahead(fn: Callable, *args, donate: tuple[int, ...] = (0,)) -> tuple[Callable, float]:
@@ -100,6 +102,7 @@ class Cell:
         self.per_op: list[float] = []
         self.loadavg: list[tuple[float, float]] = []
         self.other_busy: list[float | None] = []
+        self.stolen: list[float | None] = []
         self.cpu_s = self.wall_s = 0.0
 
     @classmethod
@@ -117,19 +120,20 @@ class Cell:
 
     def repeat(self) -> None:
         """One timed repeat: ``calls`` back-to-back calls, with the load while they ran."""
-        load0, busy0 = os.getloadavg()[0], busy_cpu_seconds()
+        load0, (busy0, steal0) = os.getloadavg()[0], cpu_seconds()
         cpu0, t0 = time.process_time(), time.perf_counter()
         for _ in range(self.calls):
             self.carry = self.call(self.carry)
         jax.block_until_ready(self.carry)
         wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-        busy1 = busy_cpu_seconds()
+        busy1, steal1 = cpu_seconds()
         self.per_op.append(wall / (self.calls * self.ops))
         self.loadavg.append((load0, os.getloadavg()[0]))
         self.cpu_s += cpu
         self.wall_s += wall
-        self.other_busy.append(None if busy0 is None or busy1 is None else
-                               max(0.0, busy1 - busy0 - cpu) / wall)
+        known = busy0 is not None and busy1 is not None
+        self.other_busy.append(max(0.0, busy1 - busy0 - cpu) / wall if known else None)
+        self.stolen.append((steal1 - steal0) / wall if known else None)
 
     def result(self) -> dict[str, Any]:
         """Seconds per op (median, min, max and each repeat's, in order), the median's rate,
@@ -152,6 +156,7 @@ class Cell:
             other_cores_busy=others and sum(o * w for o, w in zip(others, walls)) / sum(walls),
             other_cores_busy_mean=others and statistics.fmean(others),
             other_cores_busy_repeats=others,
+            stolen_cores_repeats=None if None in self.stolen else self.stolen,
             loadavg_1min=[self.loadavg[0][0], self.loadavg[-1][1]],
             loadavg_1min_mean=statistics.fmean(a + b for a, b in self.loadavg) / 2,
             loadavg_1min_repeats=[list(x) for x in self.loadavg], **self.meta)

@@ -160,10 +160,11 @@ def _train(args: tuple) -> tuple[str, float]:
     return c.name, time.time() - t0
 
 
-def parallel_map(f: Callable, items: Sequence, jobs: int) -> list:
-    """``[f(x) for x in items]``, in ``jobs`` spawned worker processes when ``jobs > 1``."""
-    if jobs > 1 and len(items) > 1:
-        with ProcessPoolExecutor(min(jobs, len(items)),
+def parallel_map(f: Callable, items: Sequence, jobs: int, fresh: bool = False) -> list:
+    """``[f(x) for x in items]``, in ``jobs`` spawned worker processes when ``jobs > 1``; with
+    ``fresh``, each item in a spawned process of its own, whatever ``jobs``."""
+    if fresh or (jobs > 1 and len(items) > 1):
+        with ProcessPoolExecutor(min(jobs, len(items)), max_tasks_per_child=1 if fresh else None,
                                  mp_context=multiprocessing.get_context("spawn")) as pool:
             return list(pool.map(f, items))
     return [f(x) for x in items]
@@ -187,13 +188,16 @@ def with_sources(cells: Sequence[Cell]) -> list[Cell]:
 def train_cells(cells: Sequence[Cell], budget: Budget, runs: Path, jobs: int = 1,
                 log: Callable[[str], None] = print) -> int:
     """Train every cell of ``cells`` (and the source cells they transfer from) that has not
-    finished, sources first; ``jobs`` cells at a time. Returns how many cells it trained."""
+    finished, sources first; ``jobs`` cells at a time. JAX fixes its CPU device count when it
+    starts, so when a cell sets ``cpu_devices`` every cell trains in a process of its own. Returns
+    how many cells it trained."""
     pending = [c for c in with_sources(cells) if not is_finished(runs / c.name)]
     trained = len(pending)
     while pending:
         ready = [c for c in pending if c.pretrained is None or is_finished(runs / c.pretrained.name)]
         log(f"training {len(ready)} cell(s): {', '.join(c.name for c in ready)}")
-        for name, seconds in parallel_map(_train, [(c, budget, runs) for c in ready], jobs):
+        fresh = any(config_of(c, budget, runs).cpu_devices for c in ready)
+        for name, seconds in parallel_map(_train, [(c, budget, runs) for c in ready], jobs, fresh):
             log(f"  {name}: {seconds:.0f} s")
         pending = [c for c in pending if c not in ready]
     return trained

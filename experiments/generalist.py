@@ -76,7 +76,10 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   own actor acts alone, its mode pulled towards the specialist's action wherever its critics value
   that action higher, with weight 0.2 and 1.0; and with weight 0.5, 1.0 and 2.0 on the layouts
   with movers only, ``distill_where='movers'``, the weight 1.0 one also for 700 k steps), so that
-  one plain network carries both skills.
+  one plain network carries both skills;
+- within the target's 10 minutes, source and student in one command: a 250 k source and a 450 k
+  student; and with the CPU split into a device per seed (``cpu_devices=5``), the 500 k source
+  and the 600 k student again, a 250 k source with a 600 k student, and the 128 x 2, 700 k cell.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -327,6 +330,34 @@ def cells(quick: bool = False) -> list[Cell]:
         distilled, name=distilled.name.replace("600k", "700k"),
         label=distilled.label.replace("600 k", "700 k"),
         config=replaced(distilled.config, (("total_steps", 700_000),)))]
+    # teacher and student within the target's 10 minutes: 250 k steps of the movers-only source
+    # (its own evaluations level off from about 250-300 k on), 450 k of the distilled student
+    short_expert = dataclasses.replace(
+        movers_expert, name=movers_expert.name.replace("500k", "250k"),
+        config=replaced(movers_expert.config, (("total_steps", 250_000),)),
+        label=movers_expert.label.replace("500 k", "250 k"))
+    grid += [short_expert, dataclasses.replace(
+        distilled, name=distilled.name.replace("600k", "450k").replace(
+            "distill-movers", "distill-movers-250k"),
+        pretrained=short_expert, config=replaced(distilled.config, (("total_steps", 450_000),)),
+        label=distilled.label.replace("600 k", "450 k").replace(
+            "movers-only policy", "movers-only policy of 250 k steps"))]
+    # a CPU device per seed (``cpu_devices``): the 500 k source and the 600 k student again, and
+    # the 600 k student of the 250 k source
+    split = (("cpu_devices", 5),)
+    split_experts = [dataclasses.replace(
+        expert, name=f"{expert.name}-devices-5", config=replaced(expert.config, split),
+        label=f"{expert.label}, 5 devices") for expert in (movers_expert, short_expert)]
+    grid += split_experts + [dataclasses.replace(
+        distilled, name=distilled.name.replace("distill-movers", f"distill-movers{tag}")
+        + "-devices-5", pretrained=expert, config=replaced(distilled.config, split),
+        label=distilled.label.replace("movers-only policy", f"movers-only policy{what}")
+        + ", 5 devices")
+        for expert, tag, what in zip(split_experts, ("", "-250k"), ("", " of 250 k steps"))]
+    wide = next(c for c in grid if c.name.endswith("-700k-actions2-wide"))
+    grid += [dataclasses.replace(wide, name=f"{wide.name}-devices-5",
+                                 label=f"{wide.label}, 5 devices",
+                                 config=replaced(wide.config, split))]
     return [grid[5]] if quick else grid
 
 

@@ -126,6 +126,14 @@ class TrainConfig:
     """Deterministic episodes of the first run recorded to episodes.mcap at the end (0: none)."""
     checkpoint_every: int = 1
     """Chunks between checkpoints."""
+    cpu_devices: Optional[int] = None
+    """[O] JAX devices the host CPU is split into (``jax_num_cpu_devices``, set by
+    ``lt_sac.sweep.use_cpu_devices`` before JAX's first operation); the sweep's runs are sharded
+    over them, each device's share on a thread of its own. None: JAX's own count (one, unless
+    XLA_FLAGS forces more). What five devices for five seeds gain on 2 cores:
+    ``benchmarks/cpu_devices.py`` (README, "Sweeps, devices, clusters"). The floating-point
+    results differ with the count, so a run is reproduced only with the same value. No effect on
+    a GPU's devices."""
     quick_compile: tuple = ()
     """[M] programs of ``PROGRAMS`` compiled at XLA's backend optimisation level 0: they compile
     in 24-41% less CPU time and run slower (the chunk 2.3x, the evaluation 4.6x;
@@ -146,6 +154,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} = {value!r} must be an integer >= 1")
+        if self.cpu_devices is not None and (not isinstance(self.cpu_devices, int)
+                                             or self.cpu_devices < 1):
+            raise ValueError(f"cpu_devices = {self.cpu_devices!r} must be an integer >= 1 or None")
         for name in ("learning_starts", "eval_every", "record_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 0")

@@ -3,8 +3,9 @@ all JAX devices (of every process), its training chunk and its evaluation compil
 
 ``Sweep(config, runs)`` builds the keys (``PRNGKey(seed)`` per run) and the traced hyperparameters
 (``sac.Hyper``, one row per run), places them on a 1-D device mesh named ``sweep`` (the largest
-number of devices that divides the runs), and jits ``vmap(trainer.init)``, ``vmap(trainer.chunk)``
-(donating the state) and the deterministic evaluation ``vmap(run_trials)``.
+number of devices that divides the runs; ``TrainConfig.cpu_devices`` splits a CPU into several),
+and jits ``vmap(trainer.init)``, ``vmap(trainer.chunk)`` (donating the state) and the
+deterministic evaluation ``vmap(run_trials)``.
 
 What is compiled before the first env step: ``init`` (networks, envs, the prefill scan) and the
 chunk, concurrently (XLA compiles release the GIL); the evaluation compiles in the background
@@ -61,6 +62,21 @@ def enable_cache(path: Optional[str] = None) -> Path:
     return folder
 
 
+def use_cpu_devices(count: Optional[int]) -> None:
+    """Split the host CPU into ``count`` JAX devices (``jax_num_cpu_devices``; None: leave JAX's
+    own count). Effective only before JAX's first operation; afterwards it checks that JAX
+    started with ``count`` CPU devices and raises ValueError if not."""
+    if count is None:
+        return
+    try:
+        jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:  # the backends have started: the count is fixed for this process
+        started = len(jax.devices("cpu"))
+        if started != count:
+            raise ValueError(f"cpu_devices = {count}, but JAX has started with {started} CPU "
+                             "device(s): set it before JAX's first operation") from None
+
+
 def to_host(tree: Any) -> Any:
     """NumPy copies of a (possibly multi-process sharded) pytree, gathered on every process."""
     if jax.process_count() > 1:
@@ -72,6 +88,7 @@ class Sweep:
     """The compiled, vmapped, sharded functions of one sweep."""
 
     def __init__(self, config: TrainConfig, runs: list[dict[str, Any]]):
+        use_cpu_devices(config.cpu_devices)
         self.config, self.runs = config, runs
         self.trainer = trainer = make_trainer(config)
         base = config.hyper()

@@ -27,7 +27,7 @@ from lt_sac.cli_options import UsageError, option_pairs
 from lt_sac.config import ALGOS, PRESETS, SWEEPABLE, TrainConfig, make_config
 from lt_sac.fusion import TRANSFER_ALGOS, observation_mismatch, observation_options
 from lt_sac.runfolder import CHECKPOINT, CONFIG, read_config, with_source
-from lt_sac.sweep import CACHE_ENV, enable_cache
+from lt_sac.sweep import CACHE_ENV, enable_cache, sweep_runs
 from lt_sac.training_loop import train_run
 
 CLI_DEFAULTS = {"quick_compile": ("init",)}
@@ -101,6 +101,10 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, dict[str, l
         for v in sweep[name]:
             dataclasses.replace(config, **{name: v})  # validates each value
     validate_env(config)
+    runs = len(sweep_runs(config, sweep))
+    if config.cpu_devices is not None and runs % config.cpu_devices:
+        raise UsageError(f"cpu_devices = {config.cpu_devices} must divide the sweep's {runs} "
+                         "run(s) (seeds x swept values), so that every device holds as many")
     return config, sweep
 
 

@@ -91,6 +91,7 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
     t_call = time.time()
     run_dir = Path(run_dir)
     runs = sweep_runs(config, sweep)
+    compiled = Sweep(config, runs)  # first: it sets the CPU device count before JAX starts
     writer = jax.process_index() == 0
     if writer:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -98,7 +99,6 @@ def train_run(config: TrainConfig, sweep: dict[str, list[float]], run_dir: Path,
             write_config(run_dir, SavedConfig(config, sweep, runs))
     bar = tqdm(total=config.num_chunks * config.steps_per_chunk, unit="step", unit_scale=True,
                disable=not (progress and writer), desc="compiling", dynamic_ncols=True)
-    compiled = Sweep(config, runs)
     training = config.algo != "zero-shot"  # zero-shot: nothing to train, no chunk to compile
     start_chunk, env_steps = 0, config.prefill_iterations * config.num_envs
     if resume:

@@ -5,6 +5,7 @@ alternates its compiles, and what ``checkpoint_overlap`` writes in each mode.
 No timing is asserted (speed lives in the benchmarks themselves)."""
 import argparse
 import json
+import os
 import statistics
 import sys
 from pathlib import Path
@@ -19,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # r
 
 import checkpoint_overlap  # noqa: E402
 import compile_levels  # noqa: E402
+import cpu_devices  # noqa: E402
 import env_throughput  # noqa: E402
 import harness  # noqa: E402
 import learning  # noqa: E402
@@ -144,6 +146,23 @@ def test_interleaved_cells_visit_round_robin_and_record_every_repeat():
         assert res["loadavg_1min_mean"] == pytest.approx(
             statistics.fmean(x for pair in res["loadavg_1min_repeats"] for x in pair))
         assert float(c.carry) == 4.0  # the carry went through every call
+        if harness.cpu_seconds()[0] is not None:  # Linux
+            assert len(res["stolen_cores_repeats"]) == 3
+            assert all(x >= 0 for x in res["stolen_cores_repeats"])
+
+
+def test_cpu_devices_refuses_a_count_that_does_not_divide_the_runs_before_any_process():
+    with pytest.raises(SystemExit) as exit_info:
+        cpu_devices.main(["--devices", "1,3", "--", "--seeds", "2"])
+    assert exit_info.value.code == 2
+
+
+def test_cpu_seconds_reads_busy_and_stolen_time(tmp_path):
+    stat = tmp_path / "stat"  # user nice system idle iowait irq softirq steal guest guest_nice
+    stat.write_text("cpu  100 1 50 300 10 2 5 20 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
+    tick = os.sysconf("SC_CLK_TCK")
+    assert harness.cpu_seconds(str(stat)) == (178 / tick, 20 / tick)  # idle and iowait left out
+    assert harness.cpu_seconds(str(tmp_path / "absent")) == (None, None)
 
 
 def test_a_cell_whose_warm_up_fails_is_reported_and_the_others_go_on():

@@ -51,6 +51,8 @@ CASES = [  # (argv, text the message must contain)
     (["--set", "distill=-1"], "distill = -1"),
     (["--set", 'distill_where="walls"'], "'walls' is unknown"),
     (["--set", 'distill_where="movers"'], "applies to algo 'distill'"),
+    (["--set", "cpu_devices=0"], "cpu_devices = 0"),
+    (["--seeds", "2", "--set", "cpu_devices=3"], "cpu_devices = 3 must divide the sweep's 2"),
     (["--env", "no_such_option=1"], "no_such_option"),
     (["--env", "reward=nope"], "'nope'"),
     (["--scenario", "z"], "'z'"),

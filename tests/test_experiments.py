@@ -14,6 +14,7 @@ from pathlib import Path
 import shlex
 from concurrent.futures import ThreadPoolExecutor
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -22,11 +23,11 @@ import envs
 from envs import fidelity
 from envs.config import EnvConfig
 from experiments import generalist, scripted
-from experiments.common import (QUICK, cell, config_of, parser, read_table, setup, train_command,
-                                write_timing)
+from experiments.common import (QUICK, cell, config_of, parser, read_table, setup, train_cells,
+                                train_command, write_timing)
 from lt_sac import train as train_cli
 from lt_sac.fusion import observation_mismatch, observation_options
-from lt_sac.runfolder import write_json
+from lt_sac.runfolder import is_finished, read_config, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 COUPLING = fidelity.NAMES.index("coupling")
@@ -187,6 +188,19 @@ def test_the_grid_one_cell_per_process_gives_the_local_table(folders, cache_env,
     _experiment("experiments.pretrain", "--collect", *where, env=env)
     local, _ = folders
     assert (tmp_path / "out" / "pretrain.csv").read_text() == (local / "pretrain.csv").read_text()
+
+
+def test_a_cell_that_splits_the_cpu_trains_in_a_process_of_its_own(tmp_path):
+    """JAX fixes its CPU device count when it starts (this process: one device, JAX already
+    running), so a cell with ``cpu_devices=2`` can only train in a fresh process."""
+    args = parser("t").parse_args(["--quick", "--out", str(tmp_path / "o"), "--runs", str(tmp_path / "r")])
+    budget, _, runs = setup(args)
+    split = cell("a", "sac", "split", config=(("cpu_devices", 2),))
+    assert len(jax.devices()) == 1
+    assert train_cells([split], budget, runs) == 1
+    assert is_finished(runs / split.name)
+    assert read_config(runs / split.name).config.cpu_devices == 2
+    assert len(jax.devices()) == 1
 
 
 def test_listed_commands_make_the_cells_config(tmp_path):

@@ -1,11 +1,12 @@
 """The trainer end to end: seeds, vmapped sweeps, sharding, resume, NaN handling, and one real run.
 
-Compiles are the cost here, so they are shared: one subprocess (two forced host devices, started
-first and left running in the background while this process compiles) runs the CLI's
-``train_run`` three times on a tiny 4-run sweep: once uninterrupted, once stopped after its first
-chunk and once resumed. This process runs the same sweep with ``jax.vmap(make_train(config))`` on
-one CPU device, and two of its runs one at a time. Everything here compiles at XLA's
-backend optimisation level 0 (``conftest``; the subprocess inherits its XLA_FLAGS).
+Compiles are the cost here, so they are shared: one subprocess (two host devices, made by its
+config's ``cpu_devices``; started first and left running in the background while this process
+compiles) runs the CLI's ``train_run`` three times on a tiny 4-run sweep: once uninterrupted, once
+stopped after its first chunk and once resumed. This process runs the same sweep with
+``jax.vmap(make_train(config))`` on one CPU device, and two of its runs one at a time. Everything
+here compiles at XLA's backend optimisation level 0 (``conftest``; the subprocess inherits its
+XLA_FLAGS).
 """
 import json
 import math
@@ -68,13 +69,13 @@ SCRIPT = textwrap.dedent("""
     config = make_config(**json.loads(sys.argv[2]))
     values = json.loads(sys.argv[3])
     train_run = lambda *a, **kw: training_loop.train_run(*a, **kw).summary
-    out = {"device_count": jax.device_count()}
-    out["whole"] = train_run(config, values, root / "whole", progress=False)
+    out = {"whole": train_run(config, values, root / "whole", progress=False)}
     out["first"] = train_run(config, values, root / "split", progress=False, stop_after=1)
     out["first_lines"] = len((root / "split" / "metrics.jsonl").read_text().splitlines())
     out["first_has_summary"] = (root / "split" / "summary.json").exists()
     out["rest"] = train_run(config, values, root / "split", resume=True, progress=False)
     out["runs"] = runs
+    out["device_count"] = jax.device_count()  # after the runs: the first one set the count
     print(json.dumps(out))
 """)
 
@@ -87,9 +88,9 @@ def _config():
 def two_devices(tmp_path_factory):
     """Start the two-device subprocess; the value is a function that waits for its results."""
     root = tmp_path_factory.mktemp("two_devices")
-    flags = "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"
-    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} {flags}", JAX_PLATFORMS="cpu")
-    tiny = dict(TINY, hidden=list(TINY["hidden"]))
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} "
+                                     "--xla_backend_optimization_level=0", JAX_PLATFORMS="cpu")
+    tiny = dict(TINY, hidden=list(TINY["hidden"]), cpu_devices=2)  # the runs' config splits the CPU
     proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(root), json.dumps(tiny), json.dumps(SWEEP)],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     result = {}
@@ -187,6 +188,15 @@ def test_vmapped_sweep_equals_runs_one_at_a_time(sweep):
 
 
 @pytest.mark.slow
+def test_a_cpu_device_count_that_jax_did_not_start_with_is_refused():
+    started = len(jax.devices("cpu"))  # JAX runs: its count is fixed for this process
+    lt_sac.sweep.use_cpu_devices(started)
+    lt_sac.sweep.use_cpu_devices(None)
+    with pytest.raises(ValueError, match=f"cpu_devices = {started + 2}, but JAX has started with "
+                                         f"{started} CPU device"):
+        lt_sac.sweep.use_cpu_devices(started + 2)
+
+
 def test_sharding_over_two_devices_gives_the_same_results(sweep, two_devices):
     config, runs, (state, metrics), _ = sweep
     out = two_devices()
