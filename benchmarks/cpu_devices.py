@@ -84,7 +84,7 @@ def main(argv=None) -> int:
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
         if procs[-1].stdout.readline().strip() != "ready":
             raise RuntimeError(f"the process of {n} device(s) failed (exit {procs[-1].wait()})")
-    for proc in procs:  # stopped but while timed: an idle JAX process still spends CPU
+    for proc in procs:  # stopped except while timed: an idle JAX process still spends CPU
         proc.send_signal(signal.SIGSTOP)
     for r in range(args.repeats):
         for proc in procs:

@@ -30,7 +30,7 @@ import platform
 import shlex
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
@@ -162,10 +162,17 @@ def _train(args: tuple) -> tuple[str, float]:
 
 def parallel_map(f: Callable, items: Sequence, jobs: int, fresh: bool = False) -> list:
     """``[f(x) for x in items]``, in ``jobs`` spawned worker processes when ``jobs > 1``; with
-    ``fresh``, each item in a spawned process of its own, whatever ``jobs``."""
-    if fresh or (jobs > 1 and len(items) > 1):
-        with ProcessPoolExecutor(min(jobs, len(items)), max_tasks_per_child=1 if fresh else None,
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+    ``fresh``, each item in a spawned process of its own, ``jobs`` of them at a time."""
+    spawn = multiprocessing.get_context("spawn")
+    if fresh:
+        def alone(x):
+            with ProcessPoolExecutor(1, mp_context=spawn) as pool:
+                return pool.submit(f, x).result()
+
+        with ThreadPoolExecutor(max(1, min(jobs, len(items)))) as threads:
+            return list(threads.map(alone, items))
+    if jobs > 1 and len(items) > 1:
+        with ProcessPoolExecutor(min(jobs, len(items)), mp_context=spawn) as pool:
             return list(pool.map(f, items))
     return [f(x) for x in items]
 
