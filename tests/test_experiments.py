@@ -190,6 +190,7 @@ def test_the_grid_one_cell_per_process_gives_the_local_table(folders, cache_env,
     assert (tmp_path / "out" / "pretrain.csv").read_text() == (local / "pretrain.csv").read_text()
 
 
+@pytest.mark.slow  # a spawned process that compiles: about 15 s
 def test_a_cell_that_splits_the_cpu_trains_in_a_process_of_its_own(tmp_path):
     """JAX fixes its CPU device count when it starts (this process: one device, JAX already
     running), so a cell with ``cpu_devices=2`` can only train in a fresh process."""
