@@ -239,6 +239,15 @@ class NavEnv(Env):
                      done=done.astype(f32), metrics={**state.metrics, **metrics},
                      info={**state.info, **info})
 
+    def mover_clearance(self, state: State) -> jnp.ndarray:
+        """() m between the robot's disc and the nearest mover of an unbatched ``state`` at its
+        time (inf without movers): the movers as its observation saw them."""
+        sim, cfg = state.pipeline_state, self.config
+        movers = self.scene(sim).movers
+        centres = mover_positions(movers, sim.mover_offset, sim.step * cfg.dt)
+        d = mover_clearance(movers, centres, sim.pose[0], sim.pose[1]) - cfg.robot_radius
+        return jnp.where(jnp.any(movers.active), d, jnp.inf)  # padding movers sit far away
+
     def scene(self, sim: SimState) -> Scene:
         """The ``Scene`` of ``sim``'s episode (an unbatched ``sim``)."""
         return self.scene_at(sim.scene_id)

@@ -79,7 +79,14 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   one plain network carries both skills;
 - within the target's 10 minutes, source and student in one command: a 250 k source and a 450 k
   student; and with the CPU split into a device per seed (``cpu_devices=5``), the 500 k source
-  and the 600 k student again, a 250 k source with a 600 k student, and the 128 x 2, 700 k cell.
+  and the 600 k student again, a 250 k source with a 600 k student, and the 128 x 2, 700 k cell;
+- the student's terms, on five devices from the 500 k source: a 64 x 2 student (the source's
+  width) for 500 k steps, new or starting as the source's networks (``distill_init``); the
+  96 x 2, 600 k student cloning the source without the critics' filter (``distill_filter``)
+  at weight 1.0 and 0.3, and at 1.0 only within 1 m or 0.5 m of a mover (``distill_within``; the
+  0.5 m one also with seeds 5-9, and for 450 k and 500 k steps: source and student within the
+  10 minutes?); and the filtered student with the teacher acting in 4 of the 16 envs on the movers
+  layouts (``teacher_envs``).
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -358,6 +365,41 @@ def cells(quick: bool = False) -> list[Cell]:
     grid += [dataclasses.replace(wide, name=f"{wide.name}-devices-5",
                                  label=f"{wide.label}, 5 devices",
                                  config=replaced(wide.config, split))]
+    # a 64 x 2 student, the source's width, for 500 k steps on five devices: new networks, or
+    # the source's to start from (``distill_init``)
+    grid += [dataclasses.replace(
+        actions2_best, name=actions2_best.name.replace("700k", "500k")
+        + f"-distill-movers-1-on-movers{tag}-devices-5", algo="distill",
+        pretrained=split_experts[0], config=replaced(actions2_best.config, LEANER_LOOP + (
+            ("total_steps", 500_000), ("distill", 1.0), ("distill_where", "movers")) + init
+            + split),
+        label=actions2_best.label.replace("700 k", "500 k") + ", distilled from the movers-only "
+              f"policy (weight 1, on layouts with movers only){what}, 5 devices")
+        for tag, init, what in (("", (), ""), ("-init", (("distill_init", True),),
+                                                ", starting as its networks"))]
+    # the 96 x 2 student cloning the source on the layouts with movers, the critics' filter off
+    # (everywhere there, or within 1 m of a mover: ``distill_within``)
+    grid += [dataclasses.replace(
+        distilled, name=distilled.name.replace("-1-", f"-{weight:g}-") + "-unfiltered"
+        + (f"-within-{within:g}m" if within else "") + "-devices-5", pretrained=split_experts[0],
+        config=replaced(distilled.config, (("distill", weight), ("distill_filter", False))
+                        + ((("distill_within", within),) if within else ()) + split),
+        label=distilled.label.replace("weight 1,", f"weight {weight:g},")
+        + ", without the critics' filter" + (f", within {within:g} m of a mover" if within else "")
+        + ", 5 devices") for weight, within in ((1.0, None), (0.3, None), (1.0, 1.0), (1.0, 0.5))]
+    near = next(c for c in grid if c.name.endswith("-unfiltered-within-0.5m-devices-5"))
+    grid += [dataclasses.replace(near, name=f"{near.name}-seeds-5-9",
+                                 label=f"{near.label}, seeds 5-9",
+                                 config=replaced(near.config, (("seed", 5),))),
+             *[dataclasses.replace(near, name=near.name.replace("600k", f"{k}k"),
+                                   label=near.label.replace("600 k", f"{k} k"),
+                                   config=replaced(near.config, (("total_steps", k * 1000),)))
+               for k in (450, 500)]]
+    # the teacher driving 4 of the 16 envs on the layouts with movers (``teacher_envs``)
+    grid += [dataclasses.replace(
+        distilled, name=f"{distilled.name}-teacher-envs-4-devices-5", pretrained=split_experts[0],
+        config=replaced(distilled.config, (("teacher_envs", 4),) + split),
+        label=f"{distilled.label}, the teacher acting in 4 of the 16 envs there, 5 devices")]
     return [grid[5]] if quick else grid
 
 

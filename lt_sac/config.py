@@ -88,6 +88,24 @@ class TrainConfig:
     """[O] algo 'distill': where the term applies beside the critics' filter: 'everywhere', or
     'movers' (only on the transitions of layouts with moving obstacles: a movers specialist's
     domain; an ``envs.NavEnv`` pool's scenes)."""
+    distill_within: Optional[float] = None
+    """[O] algo 'distill': the term applies only to the transitions from states within this
+    clearance (m) of a mover (``envs.NavEnv.mover_clearance``), on top of ``distill_where``; None:
+    wherever ``distill_where`` puts it."""
+    distill_filter: bool = True
+    """[O] algo 'distill': the critics' filter on the term (Nair et al., 2018); False: the term
+    applies on every row where ``distill_where`` and ``distill_within`` put it (behaviour
+    cloning of the teacher)."""
+    teacher_envs: int = 0
+    """[O] algo 'distill': of the ``num_envs`` training envs, the first ``teacher_envs`` act with
+    the frozen teacher's deterministic action wherever the term applies (``distill_where``,
+    ``distill_within``), so that the replay holds the teacher's own trajectories and the critics
+    learn what its actions are worth (a guide policy, as in jump-start RL, Uchendu et al., 2023);
+    0: the student acts in every env."""
+    distill_init: bool = False
+    """[O] algo 'distill': the student's actor and critics start as the source's (ft-sac's start,
+    so its hidden sizes, observation and critics' inputs must be the source's) instead of new
+    ones; the teacher stays the frozen source."""
     max_grad_norm: Optional[float] = None
     """Global-norm gradient clipping; None: off."""
     layer_norm: str = "none"
@@ -187,9 +205,17 @@ class TrainConfig:
         if self.distill_where not in DISTILL_WHERE:
             raise ValueError(f"distill_where = {self.distill_where!r} is unknown; allowed: "
                              f"{', '.join(DISTILL_WHERE)}")
-        if self.distill_where != "everywhere" and self.algo != "distill":
-            raise ValueError(f"distill_where = {self.distill_where!r} applies to algo 'distill', "
-                             f"not {self.algo!r}")
+        if not (isinstance(self.teacher_envs, int) and 0 <= self.teacher_envs < self.num_envs):
+            raise ValueError(f"teacher_envs = {self.teacher_envs!r} must be an integer in [0, "
+                             f"num_envs = {self.num_envs}): the student acts in the others")
+        if self.distill_within is not None and not self.distill_within > 0:
+            raise ValueError(f"distill_within = {self.distill_within} must be > 0 (m) or None")
+        for name, default in (("distill_where", "everywhere"), ("distill_within", None),
+                              ("distill_init", False), ("distill_filter", True),
+                              ("teacher_envs", 0)):
+            if getattr(self, name) != default and self.algo != "distill":
+                raise ValueError(f"{name} = {getattr(self, name)!r} applies to algo 'distill', "
+                                 f"not {self.algo!r}")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm = {self.max_grad_norm} must be > 0 or None")
         if not isinstance(self.quick_compile, tuple) or \
@@ -236,9 +262,10 @@ class TrainConfig:
         if self.crossq and self.critic_layer_norm:
             raise ValueError(f"crossq renormalises the critics' batches: layer_norm = "
                              f"{self.layer_norm!r} must leave the critics out ('none' or 'actor')")
-        if self.crossq and self.algo in ("ft-sac", "f-sac"):
-            raise ValueError(f"crossq builds its own critics; algo {self.algo!r} starts from the "
-                             f"source's")
+        if self.crossq and self.starts_from_source:
+            raise ValueError(f"crossq builds its own critics; algo {self.algo!r}"
+                             + (" with distill_init" if self.distill_init else "")
+                             + " starts from the source's")
         privileged = self.env_options().get("privileged")
         if self.algo in ("ft-sac", "f-sac") and privileged:
             raise ValueError(f"env option privileged = {list(privileged)} (preset {self.preset!r} "
@@ -249,13 +276,18 @@ class TrainConfig:
                 raise ValueError(f"obs_norm applies to sac and l-sac; algo {self.algo!r} acts "
                                  f"through its source's networks, which keep the source's own "
                                  f"statistics")
-            own_critics = self.algo not in ("ft-sac", "f-sac")
+            own_critics = not self.starts_from_source
             allowed = ("none", "critic") if own_critics else ("none",)
             if self.layer_norm not in allowed:
                 raise ValueError(f"layer_norm = {self.layer_norm!r} is not available to algo "
                                  f"{self.algo!r} (allowed: {', '.join(allowed)}): its actor is "
                                  f"built by lt_sac.fusion" + ("" if own_critics else
                                  " and its networks are the source's, as they are"))
+
+    @property
+    def starts_from_source(self) -> bool:
+        """Whether the trained networks start as the source's (ft-sac, f-sac, distill_init)."""
+        return self.algo in ("ft-sac", "f-sac") or self.distill_init
 
     @property
     def actor_layer_norm(self) -> bool:

@@ -16,7 +16,8 @@
 - ``distill`` (ours): a new tanh-Gaussian actor and new critics, trained by SAC with the frozen
   pretrained actor as a teacher (``lt_sac.sac.distillation_loss``: the new actor's mode is pulled
   towards the teacher's action where the critics judge it better). The new actor acts alone, in
-  training and after it, so what is exported is one plain network.
+  training and after it, so what is exported is one plain network. With ``distill_init`` the
+  student's actor and critics start as the source's (ft-sac's start), the teacher unchanged.
 """
 from __future__ import annotations
 
@@ -158,9 +159,11 @@ def layer_mask(params: Any, frozen_layers: int) -> Any:
 
 
 def transfer_agent(algo: str, pre: Pretrained, obs_size: int, action_size: int, hidden: tuple,
-                   frozen_layers: int, env_options: dict | None = None) -> Agent:
+                   frozen_layers: int, env_options: dict | None = None,
+                   distill_init: bool = False) -> Agent:
     """The ``Agent`` of transfer algorithm ``algo`` (``TRANSFER_ALGOS``) from ``pre`` in a target
-    with ``env_options`` (default: the source's)."""
+    with ``env_options`` (default: the source's); ``distill_init``: the distilled student starts
+    as the source's networks."""
     view = source_view(pre.env_options, pre.env_options if env_options is None else env_options,
                        obs_size)
     if algo in ("t-sac", "lt-sac"):
@@ -169,20 +172,31 @@ def transfer_agent(algo: str, pre: Pretrained, obs_size: int, action_size: int, 
         return fusion_agent(pre.actor, obs_size, action_size, hidden, fixed_weight=1.0, view=view)
     if algo == "residual":
         return residual_agent(pre.actor, obs_size, action_size, hidden, view=view)
-    if algo == "distill":
-        return gaussian_agent(obs_size, action_size, tuple(hidden))._replace(
-            teacher=lambda obs: deterministic_action(pre.actor, view(obs)))
-    if tuple(hidden) != tuple(pre.hidden):
-        raise ValueError(f"{algo} starts from the pretrained networks, so hidden = {tuple(hidden)} "
-                         f"must equal the pretrained run's {tuple(pre.hidden)}")
-    if algo not in ("ft-sac", "f-sac"):
+    if algo not in ("ft-sac", "f-sac", "distill"):
         raise ValueError(f"algo {algo!r} is not a transfer algorithm; allowed: {', '.join(TRANSFER_ALGOS)}")
+    base = gaussian_agent(obs_size, action_size, tuple(hidden))
+    if algo == "distill":
+        base = base._replace(teacher=lambda obs: deterministic_action(pre.actor, view(obs)))
+        if not distill_init:
+            return base
+    what = "distill with distill_init" if algo == "distill" else algo
+    if tuple(hidden) != tuple(pre.hidden):
+        raise ValueError(f"{what} starts from the pretrained networks, so hidden = "
+                         f"{tuple(hidden)} must equal the pretrained run's {tuple(pre.hidden)}")
+    if pre.actor[0]["w"].shape[0] != obs_size:
+        raise ValueError(f"{what} starts from the pretrained networks, so the observation size "
+                         f"{obs_size} must equal the pretrained run's {pre.actor[0]['w'].shape[0]}")
+    seen = [tuple((options or {}).get("privileged", ())) for options in (pre.env_options,
+                                                                         env_options)]
+    if env_options is not None and seen[0] != seen[1]:
+        raise ValueError(f"{what} starts from the pretrained critics, so the env option "
+                         f"privileged = {list(seen[1])} must be the pretrained run's "
+                         f"{list(seen[0])}")
 
     def init_params(params):
         return params._replace(actor=pre.actor, critic=pre.critic, target_critic=pre.critic)
 
-    base = gaussian_agent(obs_size, action_size, tuple(hidden))
-    if algo == "ft-sac":
+    if algo in ("ft-sac", "distill"):
         return base._replace(init_params=init_params)
     if not 1 <= frozen_layers < len(pre.actor):
         raise ValueError(f"frozen_layers = {frozen_layers} must be in [1, {len(pre.actor) - 1}] "

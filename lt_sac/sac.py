@@ -29,8 +29,10 @@ gains ``distill * mean|Q| * mean(1[Q(s, a_teacher) > Q(s, a_new)] ||mode(s) - a_
 teacher's only where the critics judge the teacher's action better (the Q-filter of Nair et al.,
 ICRA 2018, on the kickstarting loss of Schmitt et al., 2018), scaled by the critics' mean |Q| as
 TD3+BC scales its behaviour-cloning term (Fujimoto and Gu, 2021), so that ``distill`` does not
-depend on the reward's scale. The student acts alone; the teacher is a constant of the compiled
-step, never trained.
+depend on the reward's scale. Without the filter (``q_filter=False``, ``distill_filter``) the
+term is behaviour cloning on every row where it applies. The student acts alone (beside the
+teacher in the envs of ``teacher_envs``, ``lt_sac.trainer``); the teacher is a constant of the
+compiled step, never trained.
 
 Privileged critic inputs (an asymmetric actor-critic, Pinto et al., RSS 2018;
 ``envs.privileged``): when the batch holds ``state`` and ``next_state``, every ``Q(s, .)`` above
@@ -179,15 +181,16 @@ and the mean squared distance (over the action's dimensions, summed) of the stud
 
 
 def distillation_loss(q: jnp.ndarray, q_teacher: jnp.ndarray, mode: jnp.ndarray,
-                      teacher_action: jnp.ndarray,
-                      where: Optional[jnp.ndarray] = None) -> tuple[jnp.ndarray, dict]:
+                      teacher_action: jnp.ndarray, where: Optional[jnp.ndarray] = None,
+                      q_filter: bool = True) -> tuple[jnp.ndarray, dict]:
     """The Q-filtered distillation term of a batch of B: ``mean|q| * mean(1[q_teacher > q]
     ||mode - teacher_action||^2)`` with ``q`` (B,) the critics' value of the actor's sampled
     action, ``q_teacher`` (B,) of the teacher's, ``mode`` and ``teacher_action`` (B, A); ``where``
-    (B,) of 0/1, when given, keeps the term to the rows marked 1 (the teacher's domain). The
-    filter and the scale are constants of the gradient, which reaches ``mode`` only. Returns the
-    term and ``DISTILL_KEYS``."""
-    better = (q_teacher > q).astype(jnp.float32)
+    (B,) of 0/1, when given, keeps the term to the rows marked 1 (the teacher's domain); without
+    ``q_filter`` every row counts (behaviour cloning, scaled alike). The filter and the scale are
+    constants of the gradient, which reaches ``mode`` only. Returns the term and
+    ``DISTILL_KEYS``."""
+    better = (q_teacher > q).astype(jnp.float32) if q_filter else jnp.ones_like(q)
     if where is not None:
         better = better * where
     better = jax.lax.stop_gradient(better)
@@ -199,9 +202,11 @@ def distillation_loss(q: jnp.ndarray, q_teacher: jnp.ndarray, mode: jnp.ndarray,
 
 def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array, hyper: Hyper,
                agent: Agent, target_entropy: float, max_grad_norm: Optional[float] = None,
-               update_actor: bool | jnp.ndarray = True, crossq: bool = False):
+               update_actor: bool | jnp.ndarray = True, crossq: bool = False,
+               q_filter: bool = True):
     """One gradient step of critics, actor and temperature (the last two when ``update_actor``),
-    then the target update (CrossQ with ``crossq``: no target critics).
+    then the target update (CrossQ with ``crossq``: no target critics; ``q_filter``: the critics
+    filter a teacher's distillation term, ``distillation_loss``).
 
     ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs``, ``terminated``, ``truncated``
     (and optionally ``steps``; ``state`` / ``next_state``: privileged features that the critics
@@ -251,7 +256,7 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
         teacher_action = agent.teacher(batch["obs"])
         q_teacher = jnp.min(critic_apply(critic, seen, teacher_action), axis=0)
         distill, diag = distillation_loss(q, q_teacher, agent.act(a, batch["obs"], hyper),
-                                          teacher_action, batch.get("teach"))
+                                          teacher_action, batch.get("teach"), q_filter)
         return loss + hyper.distill * distill, (logp, diag)
 
     def actor_step(operand):

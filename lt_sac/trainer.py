@@ -26,11 +26,14 @@ distribution is rewritten for the next resets (``lt_sac.curriculum``).
 An env whose states carry ``info["privileged"]`` (``EnvConfig.privileged``) has those features
 stored with every transition (``state``, ``next_state``) and seen by the critics only
 (``lt_sac.sac``), for every algorithm whose critics are its own (not FT-SAC's or F-SAC's, which
-start from the source's).
+start from a source's without them; ``distill_init`` starts from a source's with the same ones).
 
 Algo ``distill`` with ``distill_where='movers'`` stores with every transition ``teach``, whether
 the layout its observation belongs to has a moving obstacle (``distill_scenes``), and the
-distillation term applies to those rows only (``lt_sac.sac.distillation_loss``).
+distillation term applies to those rows only (``lt_sac.sac.distillation_loss``);
+``distill_within`` keeps it, besides, to the states within that clearance of a mover
+(``teach_rule``). With ``teacher_envs`` the first envs act with the teacher's action where the
+term applies (everywhere without either); the replay stores the executed action.
 
 Any brax ``Env`` with a flat observation trains: ``terminated = done * (1 - truncation)`` uses
 ``info["truncation"]`` when the env has it; outcome counts use ``info["outcome"]`` when present
@@ -99,10 +102,10 @@ class Trainer(NamedTuple):
 
 
 def _transition(state: State, action, next_state: State,
-                teach_scenes: Optional[jnp.ndarray] = None) -> dict:
+                teach: Optional[Callable[[State], jnp.ndarray]] = None) -> dict:
     """The replay row of one step; with the env's ``info["privileged"]`` also ``state`` and
-    ``next_state``, the critics' extra inputs of ``obs`` and ``next_obs``; with ``teach_scenes``
-    (``distill_scenes``) also ``teach``, that of the scene ``obs`` belongs to."""
+    ``next_state``, the critics' extra inputs of ``obs`` and ``next_obs``; with ``teach``
+    (``teach_rule``) also ``teach``, its value at ``state``."""
     truncated = next_state.info.get("truncation", jnp.zeros_like(next_state.done))
     truncated = truncated.astype(jnp.float32) * next_state.done
     row = {"obs": state.obs, "action": action, "reward": next_state.reward,
@@ -110,8 +113,8 @@ def _transition(state: State, action, next_state: State,
            "truncated": truncated}
     if "privileged" in state.info:
         row.update(state=state.info["privileged"], next_state=next_state.info["privileged"])
-    if teach_scenes is not None:
-        row["teach"] = teach_scenes[state.pipeline_state.scene_id]
+    if teach is not None:
+        row["teach"] = teach(state)
     return row
 
 
@@ -126,6 +129,29 @@ def distill_scenes(env: Env, config: TrainConfig) -> Optional[jnp.ndarray]:
                          f"envs.NavEnv pool; {type(env).__name__} has none")
     active = jnp.asarray(env.scenes.movers.active)
     return jnp.any(active.reshape(active.shape[0], -1), axis=-1).astype(jnp.float32)
+
+
+def teach_rule(env: Env, config: TrainConfig) -> Optional[Callable[[State], jnp.ndarray]]:
+    """``teach(state) -> ()`` 1.0 where the distillation term applies to the transition from an
+    unbatched ``state``, else 0.0: on the layouts of ``distill_scenes`` and, with
+    ``config.distill_within``, within that clearance (m) of a mover (``NavEnv.mover_clearance``);
+    None when it applies everywhere."""
+    scenes, within = distill_scenes(env, config), config.distill_within
+    if scenes is None and within is None:
+        return None
+    if within is not None and not hasattr(env, "mover_clearance"):
+        raise ValueError(f"distill_within = {within} reads the movers of an envs.NavEnv; "
+                         f"{type(env).__name__} has none")
+
+    def teach(state: State) -> jnp.ndarray:
+        flag = jnp.ones((), jnp.float32)
+        if scenes is not None:
+            flag = flag * scenes[state.pipeline_state.scene_id]
+        if within is not None:
+            flag = flag * (env.mover_clearance(state) < within)
+        return flag
+
+    return teach
 
 
 def privileged_size(env: Env) -> int:
@@ -164,6 +190,25 @@ def learning_rate(lr: jnp.ndarray, lr_end: float, iteration: jnp.ndarray,
     return lr * (1.0 - (1.0 - lr_end) * frac)
 
 
+def check_started_critics(agent: Agent, obs_size: int, action_size: int, hidden: tuple,
+                          state_size: int, config: TrainConfig) -> None:
+    """Raise ValueError when ``agent`` starts from critics (``Agent.init_params``: a source's)
+    that do not take this target's inputs: observation, ``state_size`` privileged features and
+    action."""
+    if agent.init_params is None:
+        return
+    inputs = obs_size + state_size + action_size
+    started = jax.eval_shape(lambda key: sac_init(key, agent, obs_size, action_size, hidden,
+                                                  config.hyper(), state_size=state_size)[0],
+                             jax.random.PRNGKey(0))
+    theirs = started.critic[0]["w"].shape[-2]
+    if theirs != inputs:
+        raise ValueError(f"privileged critic inputs ({state_size} features) need critics of their "
+                         f"own size: algo {config.algo!r} starts from critics of {theirs} inputs, "
+                         f"this target's take {inputs} (observation {obs_size}, privileged "
+                         f"{state_size}, action {action_size})")
+
+
 def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional[Agent] = None,
                  pretrained: Optional[Pretrained] = None) -> Trainer:
     """A ``Trainer`` for ``config``; ``env`` defaults to ``envs.make(config.scenario, ...)`` and
@@ -180,19 +225,18 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         options = config.env_options()
         check_compatible(pre, obs_size, action_size, options, config.algo)
         agent = transfer_agent(config.algo, pre, obs_size, action_size, hidden, config.frozen_layers,
-                               options)
+                               options, config.distill_init)
     if config.obs_norm and agent is not None:
         raise ValueError("obs_norm writes the statistics into the plain SAC actor's first layer: "
                          "it cannot be combined with a custom agent")
     agent = agent or gaussian_agent(obs_size, action_size, hidden, config.actor_layer_norm)
     state_size = privileged_size(env)
-    if state_size and agent.init_params is not None:
-        raise ValueError(f"privileged critic inputs ({state_size} features) need critics of their "
-                         f"own size: algo {config.algo!r} starts from a source's networks")
+    check_started_critics(agent, obs_size, action_size, hidden, state_size, config)
     target_entropy = -float(action_size)
     n = config.num_envs
     n_scenes = _pool_size(env, config)
-    teach_scenes = distill_scenes(env, config)
+    teach = teach_rule(env, config)
+    teach_batch = None if teach is None else jax.vmap(teach)
     step_envs = jax.vmap(env.step)
 
     def observed(state: TrainState) -> TrainState:
@@ -212,7 +256,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         next_env = step_envs(state.env_state, action)
         returns = state.episode_return + next_env.reward
         stats = _episode_stats(next_env, returns)
-        transition = _transition(state.env_state, action, next_env, teach_scenes)
+        transition = _transition(state.env_state, action, next_env, teach_batch)
         state = state._replace(env_state=next_env, buffer=replay_insert(state.buffer, transition),
                                episode_return=jnp.where(next_env.done > 0, 0.0, returns))
         return with_curriculum(state), transition, stats
@@ -230,6 +274,11 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         sim = env_state.pipeline_state._replace(scene_cdf=jnp.broadcast_to(cdf, (n,) + cdf.shape))
         return state._replace(scene_counts=counts, env_state=env_state.replace(pipeline_state=sim))
 
+    def guided(env_state: State) -> jnp.ndarray:
+        """(num_envs,) whether the teacher acts in each env (``config.teacher_envs``)."""
+        first = jnp.arange(n) < config.teacher_envs
+        return first if teach is None else first & (teach_batch(env_state) > 0)
+
     def init(key: jax.Array, hyper: Hyper) -> TrainState:
         k_sac, k_env, k_prefill, key = jax.random.split(key, 4)
         stats = init_stats(obs_size) if config.obs_norm else None
@@ -237,7 +286,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
                                config.critic_layer_norm, stats, config.crossq, state_size)
         env_state = jax.vmap(env.reset)(jax.random.split(k_env, n))
         first = jax.tree_util.tree_map(lambda x: x[0], env_state)
-        example = _transition(first, jnp.zeros(action_size), first, teach_scenes)
+        example = _transition(first, jnp.zeros(action_size), first, teach)
         counts = init_counts(n_scenes) if config.curriculum != "uniform" else None
         state = TrainState(params, opt, env_state, jnp.zeros(n), replay_init(example, config.buffer_size),
                            key, jnp.zeros((), jnp.int32), stats, counts)
@@ -262,6 +311,8 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         state = observed(state)
         obs = state.env_state.obs
         action, _ = agent.sample(state.params.actor, obs, k_act, hyper)
+        if config.teacher_envs:
+            action = jnp.where(guided(state.env_state)[:, None], agent.teacher(obs), action)
         state, _, stats = env_step(state._replace(key=key), action)
         if agent.weights is not None:
             w = agent.weights(state.params.actor, obs, hyper)
@@ -275,7 +326,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
             update_actor = True if delay == 1 else (i * u_per_it + u) % delay == 0
             params, opt, diag = sac_update(params, opt, batch, k_loss, update_hyper, agent,
                                            target_entropy, config.max_grad_norm, update_actor,
-                                           config.crossq)
+                                           config.crossq, config.distill_filter)
             return (params, opt), diag
 
         (params, opt), diag = jax.lax.scan(update, (state.params, state.opt),

@@ -13,6 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import envs
+from envs.config import OUTCOMES
 from lt_sac.config import make_config
 from lt_sac.checkpoint import save_checkpoint
 from lt_sac.fusion import check_compatible, fusion_agent, fusion_weights, layer_mask
@@ -21,7 +23,7 @@ from lt_sac.policy import deterministic_action
 from lt_sac.runfolder import (CHECKPOINT, CONFIG, SavedConfig, load_pretrained, read_config,
                               with_source, write_config)
 from lt_sac.sac import distillation_loss
-from lt_sac.trainer import _transition, distill_scenes, make_trainer
+from lt_sac.trainer import _transition, distill_scenes, make_trainer, teach_rule
 from conftest import TINY
 
 
@@ -133,6 +135,10 @@ def test_distillation_loss_is_filtered_by_the_critics_and_scaled_by_their_mean_q
     assert float(outside) == 0.0 and float(diag["distill_share"]) == 0.0  # row 0 is outside
     inside, _ = distillation_loss(q, q_teacher, mode, teacher, jnp.array([1.0, 0.0, 1.0]))
     np.testing.assert_allclose(inside, loss, rtol=1e-6)
+    cloned, diag = distillation_loss(q, q_teacher, mode, teacher, jnp.array([1.0, 0.0, 1.0]),
+                                     q_filter=False)  # rows 0 and 2, whatever the critics say
+    np.testing.assert_allclose(cloned, 2.0 * (gap0 + gaps[2]) / 3, rtol=1e-6)
+    np.testing.assert_allclose(diag["distill_share"], 2 / 3, rtol=1e-6)
 
 
 def test_distill_where_movers_marks_exactly_the_layouts_with_movers(raw_source):
@@ -142,13 +148,33 @@ def test_distill_where_movers_marks_exactly_the_layouts_with_movers(raw_source):
     trainer = make_trainer(config)
     flags = distill_scenes(trainer.env, config)
     np.testing.assert_array_equal(flags, [0, 1, 0, 1, 0, 1])  # layout i is family i % 2
-    state = trainer.env.reset(jax.random.PRNGKey(0))
+    teach = teach_rule(trainer.env, config)
+    near = teach_rule(trainer.env, dataclasses.replace(config, distill_within=1.0))
     for scene in range(6):
-        at = state.replace(pipeline_state=state.pipeline_state._replace(scene_id=jnp.int32(scene)))
-        row = _transition(at, jnp.zeros(2), at, flags)
-        assert float(row["teach"]) == scene % 2
-    assert distill_scenes(trainer.env, dataclasses.replace(config, distill_where="everywhere")) \
-        is None
+        state = trainer.env.reset_in(jax.random.PRNGKey(scene), jnp.int32(scene))
+        assert float(_transition(state, jnp.zeros(2), state, teach)["teach"]) == scene % 2
+        close = float(trainer.env.mover_clearance(state)) < 1.0
+        assert float(near(state)) == float(scene % 2 and close)
+    assert teach_rule(trainer.env, dataclasses.replace(config, distill_where="everywhere")) is None
+
+
+def test_mover_clearance_is_negative_exactly_on_a_collision_with_a_mover():
+    """A robot standing still on (f) until its episode ends (movers ignore it)."""
+    env = envs.make("f")
+    step = jax.jit(jax.vmap(lambda s: env.step(s, jnp.zeros(2), auto_reset=False)))
+    clearance = jax.jit(jax.vmap(env.mover_clearance))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
+    assert (np.asarray(clearance(state)) > 0).all()
+    live, hits = np.ones(64, bool), 0
+    for _ in range(150):
+        state = step(state)
+        c, outcome = np.asarray(clearance(state)), np.asarray(state.info["outcome"])
+        by_mover = live & (outcome == OUTCOMES.index("collision_moving"))
+        assert (c[by_mover] < 0).all() and (c[live & (outcome == 0)] >= 0).all()
+        hits, live = hits + by_mover.sum(), live & (np.asarray(state.done) == 0)
+    assert hits > 0  # the case was exercised
+    assert np.isinf(float(envs.make("a").mover_clearance(envs.make("a").reset(
+        jax.random.PRNGKey(0)))))  # no movers
 
 
 @pytest.mark.slow
@@ -169,8 +195,24 @@ def test_distill_pulls_the_new_actor_towards_the_teacher_where_the_critics_prefe
 
 
 @pytest.mark.slow
-def test_ft_sac_starts_from_the_pretrained_networks(raw_source):
-    config = _target("ft-sac", raw_source)
+def test_the_teacher_acts_in_the_first_teacher_envs_only(raw_source):
+    config = _target("distill", raw_source, teacher_envs=1)
+    trainer, _, state, _ = _trained(config, chunks=1)
+    pre = load_pretrained(raw_source)
+    n, start = config.num_envs, config.prefill_iterations * config.num_envs
+    rows = {k: np.asarray(v[start:state.buffer.size]) for k, v in state.buffer.data.items()}
+    env_of_row = np.arange(start, state.buffer.size) % n  # each iteration inserts envs 0..n-1
+    teacher = np.asarray(deterministic_action(pre.actor, rows["obs"]))
+    gap = np.abs(rows["action"] - teacher).max(axis=-1)
+    assert gap[env_of_row == 0].max() < 1e-5  # the teacher's deterministic action
+    assert gap[env_of_row > 0].min() > 1e-4  # the student's samples
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo, options", [("ft-sac", {}), ("distill", {"distill_init": True})],
+                         ids=["ft-sac", "distill-init"])
+def test_ft_sac_and_distill_init_start_from_the_pretrained_networks(raw_source, algo, options):
+    config = _target(algo, raw_source, **options)
     trainer, start, state, _ = _trained(config, chunks=1)
     pre = load_pretrained(raw_source)
     for got, want in ((start.params.actor, pre.actor), (start.params.critic, pre.critic),
@@ -179,6 +221,23 @@ def test_ft_sac_starts_from_the_pretrained_networks(raw_source):
     moved = jax.tree_util.tree_map(lambda a, b: not np.array_equal(a, b),
                                    start.params.actor, state.params.actor)
     assert all(jax.tree_util.tree_leaves(moved))
+    if algo == "distill":  # the student moved away from its start; the teacher is the source
+        obs = state.env_state.obs
+        np.testing.assert_array_equal(trainer.agent.teacher(obs),
+                                      deterministic_action(pre.actor, obs))
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"algo": "ft-sac"}, "distill_init = True applies to algo 'distill', not 'ft-sac'"),
+    ({"hidden": (8, 8)}, r"hidden = \(8, 8\) must equal the pretrained run's \(16, 16\)"),
+    ({"env": (("episode_pairs", 16), ("privileged", ("movers",)))},
+     r"privileged = \['movers'\] must be the pretrained run's \[\]"),
+    ({"crossq": True}, "crossq builds its own critics"),
+])
+def test_distill_init_refuses_what_the_source_networks_cannot_start(raw_source, options, message):
+    with pytest.raises(ValueError, match=message):
+        make_trainer(_target(options.pop("algo", "distill"), raw_source, distill_init=True,
+                             **options))
 
 
 @pytest.mark.slow

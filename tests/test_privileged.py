@@ -21,6 +21,7 @@ from envs.bounds import observation_bounds
 from lt_sac.config import make_config
 from lt_sac.export import policy_arrays
 from lt_sac.nstep import nstep_batch
+from lt_sac.sac import critic_init
 from lt_sac.trainer import make_train, make_trainer, privileged_size
 from conftest import ProbeEnv
 from test_nstep import Schedule, G
@@ -193,15 +194,22 @@ def test_a_run_with_oracle_inputs_is_not_exported():
 
 
 def test_privileged_critics_need_critics_of_their_own():
-    """An agent that starts from a source's networks (FT-SAC, F-SAC: ``init_params``) is refused;
-    one that only brings its actor (T-SAC, LT-SAC, the residual policy) gets the wider critics."""
+    """An agent that starts from a source's critics without the privileged inputs (FT-SAC, F-SAC:
+    ``init_params``) is refused; one that only brings its actor (T-SAC, LT-SAC, the residual
+    policy) gets the wider critics, and so does one whose source critics take them
+    (``distill_init`` from a source with the same ``privileged``)."""
     config = make_config(hidden=(8,), num_envs=2, total_steps=64, learning_starts=16, batch_size=8)
     actor_only = make_trainer(config, HiddenContext(False)).agent
     trainer = make_trainer(config, HiddenContext(True), actor_only)
     params = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), config.hyper()).params
     assert params.critic[0]["w"].shape[1] == 1 + 1 + 2
-    with pytest.raises(ValueError, match="privileged critic inputs \\(1 features\\) need critics"):
-        make_trainer(config, HiddenContext(True), actor_only._replace(init_params=lambda p: p))
+    narrow = critic_init(jax.random.PRNGKey(1), 1, 2, (8,))  # a source without the feature
+    with pytest.raises(ValueError, match="privileged critic inputs \\(1 features\\) need critics"
+                                         ".*critics of 3 inputs, this target's take 4"):
+        make_trainer(config, HiddenContext(True), actor_only._replace(
+            init_params=lambda p: p._replace(critic=narrow, target_critic=narrow)))
+    wide = make_trainer(config, HiddenContext(True), actor_only._replace(init_params=lambda p: p))
+    assert wide.agent.init_params is not None
 
 
 @pytest.mark.parametrize("preset", ["geodesic", "proximity", "cautious"])
