@@ -186,12 +186,10 @@ def transfer_agent(algo: str, pre: Pretrained, obs_size: int, action_size: int, 
     if pre.actor[0]["w"].shape[0] != obs_size:
         raise ValueError(f"{what} starts from the pretrained networks, so the observation size "
                          f"{obs_size} must equal the pretrained run's {pre.actor[0]['w'].shape[0]}")
-    seen = [tuple((options or {}).get("privileged", ())) for options in (pre.env_options,
-                                                                         env_options)]
-    if env_options is not None and seen[0] != seen[1]:
+    theirs, ours = (tuple(o.get("privileged", ())) for o in (pre.env_options, env_options or {}))
+    if env_options is not None and theirs != ours:
         raise ValueError(f"{what} starts from the pretrained critics, so the env option "
-                         f"privileged = {list(seen[1])} must be the pretrained run's "
-                         f"{list(seen[0])}")
+                         f"privileged = {list(ours)} must be the pretrained run's {list(theirs)}")
 
     def init_params(params):
         return params._replace(actor=pre.actor, critic=pre.critic, target_critic=pre.critic)

@@ -235,6 +235,7 @@ def test_ft_sac_and_distill_init_start_from_the_pretrained_networks(raw_source, 
     ({"crossq": True}, "crossq builds its own critics"),
 ])
 def test_distill_init_refuses_what_the_source_networks_cannot_start(raw_source, options, message):
+    options = dict(options)  # the parameter itself stays as pytest made it
     with pytest.raises(ValueError, match=message):
         make_trainer(_target(options.pop("algo", "distill"), raw_source, distill_init=True,
                              **options))
