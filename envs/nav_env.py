@@ -248,6 +248,13 @@ class NavEnv(Env):
         d = mover_clearance(movers, centres, sim.pose[0], sim.pose[1]) - cfg.robot_radius
         return jnp.where(jnp.any(movers.active), d, jnp.inf)  # padding movers sit far away
 
+    def static_clearance(self, state: State) -> jnp.ndarray:
+        """() m between the robot's disc and the nearest wall or static shape of an unbatched
+        ``state`` (negative on a collision with one)."""
+        sim = state.pipeline_state
+        d = static_clearance(self.scene(sim), sim.pose[0], sim.pose[1])
+        return d - self.config.robot_radius
+
     def scene(self, sim: SimState) -> Scene:
         """The ``Scene`` of ``sim``'s episode (an unbatched ``sim``)."""
         return self.scene_at(sim.scene_id)

@@ -86,7 +86,14 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   at weight 1.0 and 0.3, and at 1.0 only within 1 m or 0.5 m of a mover (``distill_within``; the
   0.5 m one also with seeds 5-9, and for 450 k and 500 k steps: source and student within the
   10 minutes?); and the filtered student with the teacher acting in 4 of the 16 envs on the movers
-  layouts (``teacher_envs``).
+  layouts (``teacher_envs``);
+- the 0.5 m clone of the 250 k source (source and student within the 10 minutes?), also with
+  seeds 5-9; and for the walls, the family that fails held-out: the 0.5 m clone with the walls
+  family twice in the pool (``WALLS_2X``), only where every wall and static shape is beyond 0.5 m
+  as well (``distill_statics_beyond``: what is near is then the mover, so the specialist's answer
+  to it is not taught for a wall's gap), at weight 0.5 (also with seeds 5-9) and 0.7, and within
+  0.3 m of a mover; and the 0.5 m clone on one device (the five-device cells' walls were lower:
+  is it the devices?).
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -125,6 +132,9 @@ MOVERS_3X = MIXED + ",movers,movers"
 """Every family, with three movers layouts in every seven (layouts cycle through the list)."""
 MOVERS_4X = MOVERS_3X + ",movers"
 """Every family, with four movers layouts in every eight."""
+WALLS_2X = MOVERS_3X + ",walls"
+"""``MOVERS_3X`` with a second walls layout in every eight (48 layouts: 12 walls, 18 movers, 6 of
+each other family)."""
 RANDOMIZE = (("lidar_noise", 0.0, 0.02), ("dropout", 0.0, 0.05), ("latency", 0, 1),
              ("motor_noise", 0.0, 0.1), ("coupling", 0.0, 1.0))
 """The randomisation of the issue's target: LiDAR noise up to 0.02 m, up to 5% dropouts, up to
@@ -386,7 +396,8 @@ def cells(quick: bool = False) -> list[Cell]:
                         + ((("distill_within", within),) if within else ()) + split),
         label=distilled.label.replace("weight 1,", f"weight {weight:g},")
         + ", without the critics' filter" + (f", within {within:g} m of a mover" if within else "")
-        + ", 5 devices") for weight, within in ((1.0, None), (0.3, None), (1.0, 1.0), (1.0, 0.5))]
+        + ", 5 devices") for weight, within in ((1.0, None), (0.3, None), (1.0, 1.0), (1.0, 0.5),
+                                                (0.5, 0.5), (1.0, 0.3), (0.7, 0.5))]
     near = next(c for c in grid if c.name.endswith("-unfiltered-within-0.5m-devices-5"))
     grid += [dataclasses.replace(near, name=f"{near.name}-seeds-5-9",
                                  label=f"{near.label}, seeds 5-9",
@@ -400,6 +411,30 @@ def cells(quick: bool = False) -> list[Cell]:
         distilled, name=f"{distilled.name}-teacher-envs-4-devices-5", pretrained=split_experts[0],
         config=replaced(distilled.config, (("teacher_envs", 4),) + split),
         label=f"{distilled.label}, the teacher acting in 4 of the 16 envs there, 5 devices")]
+    # the 0.5 m clone of the 250 k source; with the walls family twice; statics beyond 0.5 m
+    short_near = dataclasses.replace(
+        near, name=near.name.replace("distill-movers", "distill-movers-250k"),
+        pretrained=split_experts[1],
+        label=near.label.replace("movers-only policy", "movers-only policy of 250 k steps"))
+    half = next(c for c in grid
+                if c.name.endswith("-0.5-on-movers-unfiltered-within-0.5m-devices-5"))
+    grid += [short_near, *[dataclasses.replace(c, name=f"{c.name}-seeds-5-9",
+                                               label=f"{c.label}, seeds 5-9",
+                                               config=replaced(c.config, (("seed", 5),)))
+                           for c in (short_near, half)],
+        dataclasses.replace(
+            near, name=f"{near.name}-walls-2x",
+            env=replaced(near.env, (("worlds", WALLS_2X), ("random_layouts", 48))),
+            label=near.label.replace(
+                "3 of 7 layouts movers at difficulty 1",
+                "3 of 8 layouts movers at difficulty 1, 2 of 8 walls (48 layouts)")),
+        dataclasses.replace(near, name=near.name.replace("-devices-5", "-one-device"),
+                            config=replaced(near.config, (("cpu_devices", None),)),
+                            label=near.label.replace("5 devices", "one device")),
+        dataclasses.replace(
+            near, name=near.name.replace("-within-0.5m-", "-within-0.5m-statics-beyond-0.5m-"),
+            config=replaced(near.config, (("distill_statics_beyond", 0.5),)),
+            label=near.label.replace("mover,", "mover with every static obstacle beyond 0.5 m,"))]
     return [grid[5]] if quick else grid
 
 

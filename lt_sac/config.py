@@ -92,6 +92,12 @@ class TrainConfig:
     """[O] algo 'distill': the term applies only to the transitions from states within this
     clearance (m) of a mover (``envs.NavEnv.mover_clearance``), on top of ``distill_where``; None:
     wherever ``distill_where`` puts it."""
+    distill_statics_beyond: Optional[float] = None
+    """[O] algo 'distill': the term applies only to the transitions from states whose walls and
+    static shapes are all beyond this clearance (m) (``envs.NavEnv.static_clearance``), on top of
+    ``distill_where`` and ``distill_within``: with both, only where what is near is a mover, so
+    that a movers specialist's answer to a close mover is not taught for a close wall; None: no
+    such condition."""
     distill_filter: bool = True
     """[O] algo 'distill': the critics' filter on the term (Nair et al., 2018); False: the term
     applies on every row where ``distill_where`` and ``distill_within`` put it (behaviour
@@ -208,9 +214,11 @@ class TrainConfig:
         if not (isinstance(self.teacher_envs, int) and 0 <= self.teacher_envs < self.num_envs):
             raise ValueError(f"teacher_envs = {self.teacher_envs!r} must be an integer in [0, "
                              f"num_envs = {self.num_envs}): the student acts in the others")
-        if self.distill_within is not None and not self.distill_within > 0:
-            raise ValueError(f"distill_within = {self.distill_within} must be > 0 (m) or None")
+        for name in ("distill_within", "distill_statics_beyond"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise ValueError(f"{name} = {getattr(self, name)} must be > 0 (m) or None")
         for name, default in (("distill_where", "everywhere"), ("distill_within", None),
+                              ("distill_statics_beyond", None),
                               ("distill_init", False), ("distill_filter", True),
                               ("teacher_envs", 0)):
             if getattr(self, name) != default and self.algo != "distill":

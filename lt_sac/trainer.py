@@ -31,7 +31,8 @@ start from a source's without them; ``distill_init`` starts from a source's with
 Algo ``distill`` with ``distill_where='movers'`` stores with every transition ``teach``, whether
 the layout its observation belongs to has a moving obstacle (``distill_scenes``), and the
 distillation term applies to those rows only (``lt_sac.sac.distillation_loss``);
-``distill_within`` keeps it, besides, to the states within that clearance of a mover
+``distill_within`` keeps it, besides, to the states within that clearance of a mover, and
+``distill_statics_beyond`` to those with every static obstacle beyond that clearance
 (``teach_rule``). With ``teacher_envs`` the first envs act with the teacher's action where the
 term applies (everywhere without either); the replay stores the executed action.
 
@@ -134,14 +135,18 @@ def distill_scenes(env: Env, config: TrainConfig) -> Optional[jnp.ndarray]:
 def teach_rule(env: Env, config: TrainConfig) -> Optional[Callable[[State], jnp.ndarray]]:
     """``teach(state) -> ()`` 1.0 where the distillation term applies to the transition from an
     unbatched ``state``, else 0.0: on the layouts of ``distill_scenes`` and, with
-    ``config.distill_within``, within that clearance (m) of a mover (``NavEnv.mover_clearance``);
-    None when it applies everywhere."""
-    scenes, within = distill_scenes(env, config), config.distill_within
-    if scenes is None and within is None:
+    ``config.distill_within``, within that clearance (m) of a mover (``NavEnv.mover_clearance``),
+    and with ``config.distill_statics_beyond``, beyond that clearance of every wall and static
+    shape (``NavEnv.static_clearance``); None when it applies everywhere."""
+    scenes, within, beyond = (distill_scenes(env, config), config.distill_within,
+                              config.distill_statics_beyond)
+    if scenes is None and within is None and beyond is None:
         return None
-    if within is not None and not hasattr(env, "mover_clearance"):
-        raise ValueError(f"distill_within = {within} reads the movers of an envs.NavEnv; "
-                         f"{type(env).__name__} has none")
+    for name, value, reads in (("distill_within", within, "mover_clearance"),
+                               ("distill_statics_beyond", beyond, "static_clearance")):
+        if value is not None and not hasattr(env, reads):
+            raise ValueError(f"{name} = {value} reads the scene of an envs.NavEnv; "
+                             f"{type(env).__name__} has none")
 
     def teach(state: State) -> jnp.ndarray:
         flag = jnp.ones((), jnp.float32)
@@ -149,6 +154,8 @@ def teach_rule(env: Env, config: TrainConfig) -> Optional[Callable[[State], jnp.
             flag = flag * scenes[state.pipeline_state.scene_id]
         if within is not None:
             flag = flag * (env.mover_clearance(state) < within)
+        if beyond is not None:
+            flag = flag * (env.static_clearance(state) >= beyond)
         return flag
 
     return teach

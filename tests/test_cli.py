@@ -53,6 +53,8 @@ CASES = [  # (argv, text the message must contain)
     (["--set", 'distill_where="movers"'], "applies to algo 'distill'"),
     (["--set", "distill_init=true"], "distill_init = True applies to algo 'distill', not 'sac'"),
     (["--set", "distill_filter=false"], "distill_filter = False applies to algo 'distill'"),
+    (["--set", "distill_statics_beyond=0"], "distill_statics_beyond = 0 must be > 0 (m)"),
+    (["--set", "distill_statics_beyond=0.5"], "distill_statics_beyond = 0.5 applies to algo"),
     (["--set", "teacher_envs=16"], "teacher_envs = 16 must be an integer in [0, num_envs = 16)"),
     (["--set", "teacher_envs=2"], "teacher_envs = 2 applies to algo 'distill', not 'sac'"),
     (["--set", "cpu_devices=0"], "cpu_devices = 0"),

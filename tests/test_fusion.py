@@ -149,32 +149,53 @@ def test_distill_where_movers_marks_exactly_the_layouts_with_movers(raw_source):
     flags = distill_scenes(trainer.env, config)
     np.testing.assert_array_equal(flags, [0, 1, 0, 1, 0, 1])  # layout i is family i % 2
     teach = teach_rule(trainer.env, config)
-    near = teach_rule(trainer.env, dataclasses.replace(config, distill_within=1.0))
+    near = jax.jit(jax.vmap(teach_rule(trainer.env, dataclasses.replace(config,
+                                                                        distill_within=1.0))))
+    alone = jax.jit(jax.vmap(teach_rule(trainer.env, dataclasses.replace(
+        config, distill_within=1.0, distill_statics_beyond=0.5))))
+    clearances = jax.jit(jax.vmap(lambda s: (trainer.env.mover_clearance(s),
+                                             trainer.env.static_clearance(s))))
+    xy = np.stack(np.meshgrid(*2 * [np.linspace(-2.8, 2.8, 15)]), -1).reshape(-1, 2)
+    seen, reset_in = set(), jax.jit(trainer.env.reset_in)
     for scene in range(6):
-        state = trainer.env.reset_in(jax.random.PRNGKey(scene), jnp.int32(scene))
+        state = reset_in(jax.random.PRNGKey(scene), jnp.int32(scene))
         assert float(_transition(state, jnp.zeros(2), state, teach)["teach"]) == scene % 2
-        close = float(trainer.env.mover_clearance(state)) < 1.0
-        assert float(near(state)) == float(scene % 2 and close)
+        states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (len(xy),) + x.shape), state)
+        states = states.replace(pipeline_state=states.pipeline_state._replace(
+            pose=states.pipeline_state.pose.at[:, :2].set(xy)))  # the robot all over the arena
+        mover, static = map(np.asarray, clearances(states))
+        close, clear = scene % 2 * (mover < 1.0), static >= 0.5
+        np.testing.assert_array_equal(near(states), close)
+        np.testing.assert_array_equal(alone(states), close & clear)
+        seen |= set(zip(close, clear))
+    assert seen == {(a, b) for a in (0, 1) for b in (False, True)}  # every case was exercised
     assert teach_rule(trainer.env, dataclasses.replace(config, distill_where="everywhere")) is None
 
 
-def test_mover_clearance_is_negative_exactly_on_a_collision_with_a_mover():
-    """A robot standing still on (f) until its episode ends (movers ignore it)."""
-    env = envs.make("f")
-    step = jax.jit(jax.vmap(lambda s: env.step(s, jnp.zeros(2), auto_reset=False)))
-    clearance = jax.jit(jax.vmap(env.mover_clearance))
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
+@pytest.mark.parametrize("scenario, forward, clearance_of, outcome_name", [
+    ("f", 0.0, "mover_clearance", "collision_moving"),  # standing still: the movers hit it
+    ("c", 1.0, "static_clearance", "collision_static")])  # driving straight into its walls
+def test_a_clearance_is_negative_exactly_on_a_collision_with_what_it_measures(
+        scenario, forward, clearance_of, outcome_name):
+    env = envs.make(scenario)
+    action = jnp.array([forward, 0.0])
+    step = jax.jit(jax.vmap(lambda s: env.step(s, action, auto_reset=False)))
+    clearance = jax.jit(jax.vmap(getattr(env, clearance_of)))
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 32))
     assert (np.asarray(clearance(state)) > 0).all()
-    live, hits = np.ones(64, bool), 0
+    live, hits = np.ones(32, bool), 0
     for _ in range(150):
         state = step(state)
         c, outcome = np.asarray(clearance(state)), np.asarray(state.info["outcome"])
-        by_mover = live & (outcome == OUTCOMES.index("collision_moving"))
-        assert (c[by_mover] < 0).all() and (c[live & (outcome == 0)] >= 0).all()
-        hits, live = hits + by_mover.sum(), live & (np.asarray(state.done) == 0)
-    assert hits > 0  # the case was exercised
-    assert np.isinf(float(envs.make("a").mover_clearance(envs.make("a").reset(
-        jax.random.PRNGKey(0)))))  # no movers
+        hit = live & (outcome == OUTCOMES.index(outcome_name))
+        assert (c[hit] < 0).all() and (c[live & (outcome == 0)] >= 0).all()
+        hits, live = hits + hit.sum(), live & (np.asarray(state.done) == 0)
+    assert hits >= 4, hits  # the case was exercised
+
+
+def test_the_mover_clearance_of_an_arena_without_movers_is_inf():
+    env = envs.make("a")
+    assert np.isinf(float(env.mover_clearance(jax.jit(env.reset)(jax.random.PRNGKey(0)))))
 
 
 @pytest.mark.slow

@@ -227,7 +227,7 @@ def test_proximity_in_the_env_reads_the_reported_clearance():
                     episode_pairs=8)
     assert "reward_proximity" in env.metric_keys and "reward_proximity" not in envs.METRIC_KEYS
     step = jax.jit(jax.vmap(env.step))
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), 256))
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(3), 256))
     near = []
     for t in range(40):
         state = step(state, jnp.tile(jnp.array([0.5, 0.3]), (256, 1)))
@@ -272,7 +272,7 @@ def test_mover_proximity_in_the_env_fires_near_movers_only():
             - f.config.robot_radius
 
     step, gap = jax.jit(jax.vmap(f.step)), jax.jit(jax.vmap(mover_gap))
-    state = jax.vmap(f.reset)(jax.random.split(jax.random.key(5), 256))
+    state = jax.jit(jax.vmap(f.reset))(jax.random.split(jax.random.key(5), 256))
     fired = []
     for t in range(40):
         state = step(state, jnp.tile(jnp.array([0.5, 0.3]), (256, 1)))
@@ -285,9 +285,10 @@ def test_mover_proximity_in_the_env_fires_near_movers_only():
         fired.append(expected[going] < 0)
     assert np.mean(np.concatenate(fired)) > 0.01
     a = envs.make("a", reward="potential", mover_proximity_reward=-0.5, episode_pairs=8)
-    state = jax.vmap(a.reset)(jax.random.split(jax.random.key(5), 64))
+    state, step = jax.jit(jax.vmap(a.reset))(jax.random.split(jax.random.key(5), 64)), \
+        jax.jit(jax.vmap(a.step))
     for t in range(20):
-        state = jax.jit(jax.vmap(a.step))(state, jnp.tile(jnp.array([0.5, 0.3]), (64, 1)))
+        state = step(state, jnp.tile(jnp.array([0.5, 0.3]), (64, 1)))
         assert np.all(np.asarray(state.metrics["reward_mover_proximity"]) == 0)
 
 

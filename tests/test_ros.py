@@ -422,7 +422,8 @@ def _reference(scenario: str, seed: int, actor) -> tuple:
     policy = Policy(gaussian_agent(env.observation_size, 2, (8,)).act, actor)
     key = jax.random.PRNGKey(seed)
     trials = jax.jit(lambda k: run_trials(env, policy, k, trials=TRIALS, telemetry=True))
-    return env, jax.device_get(trials(key)), jax.vmap(env.reset)(jax.random.split(key, TRIALS))
+    return env, jax.device_get(trials(key)), \
+        jax.jit(jax.vmap(env.reset))(jax.random.split(key, TRIALS))
 
 
 def _check_against_run_trials(record: dict, reference: tuple) -> int:

@@ -119,7 +119,7 @@ def _sweep_inputs(config):
 
 
 @pytest.fixture(scope="module")
-def sweep(two_devices):
+def sweep():
     """The sweep vmapped in this process on one CPU device, and two of its runs one at a time."""
     config = _config()
     runs, keys, hyper = _sweep_inputs(config)
@@ -197,6 +197,7 @@ def test_a_cpu_device_count_that_jax_did_not_start_with_is_refused():
         lt_sac.sweep.use_cpu_devices(started + 2)
 
 
+@pytest.mark.slow
 def test_sharding_over_two_devices_gives_the_same_results(sweep, two_devices):
     config, runs, (state, metrics), _ = sweep
     out = two_devices()
