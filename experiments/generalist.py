@@ -172,6 +172,12 @@ def replaced(options: tuple, new: tuple) -> tuple:
     return tuple(o for o in options if o[0] not in dict(new)) + new
 
 
+def seeds_5_9(c: Cell) -> Cell:
+    """Cell ``c`` with seeds 5-9 instead of 0-4 (a replicate)."""
+    return dataclasses.replace(c, name=f"{c.name}-seeds-5-9", label=f"{c.label}, seeds 5-9",
+                               config=replaced(c.config, (("seed", 5),)))
+
+
 def cells(quick: bool = False) -> list[Cell]:
     """The training setups (the quick budget's: one, with DR and the last action)."""
     dr = (("randomize", RANDOMIZE),)
@@ -399,9 +405,7 @@ def cells(quick: bool = False) -> list[Cell]:
         + ", 5 devices") for weight, within in ((1.0, None), (0.3, None), (1.0, 1.0), (1.0, 0.5),
                                                 (0.5, 0.5), (1.0, 0.3), (0.7, 0.5))]
     near = next(c for c in grid if c.name.endswith("-unfiltered-within-0.5m-devices-5"))
-    grid += [dataclasses.replace(near, name=f"{near.name}-seeds-5-9",
-                                 label=f"{near.label}, seeds 5-9",
-                                 config=replaced(near.config, (("seed", 5),))),
+    grid += [seeds_5_9(near),
              *[dataclasses.replace(near, name=near.name.replace("600k", f"{k}k"),
                                    label=near.label.replace("600 k", f"{k} k"),
                                    config=replaced(near.config, (("total_steps", k * 1000),)))
@@ -411,17 +415,15 @@ def cells(quick: bool = False) -> list[Cell]:
         distilled, name=f"{distilled.name}-teacher-envs-4-devices-5", pretrained=split_experts[0],
         config=replaced(distilled.config, (("teacher_envs", 4),) + split),
         label=f"{distilled.label}, the teacher acting in 4 of the 16 envs there, 5 devices")]
-    # the 0.5 m clone of the 250 k source; with the walls family twice; statics beyond 0.5 m
+    # the 0.5 m clone of the 250 k source, and replicates; the walls family twice; one device;
+    # only where statics are beyond 0.5 m
     short_near = dataclasses.replace(
         near, name=near.name.replace("distill-movers", "distill-movers-250k"),
         pretrained=split_experts[1],
         label=near.label.replace("movers-only policy", "movers-only policy of 250 k steps"))
     half = next(c for c in grid
                 if c.name.endswith("-0.5-on-movers-unfiltered-within-0.5m-devices-5"))
-    grid += [short_near, *[dataclasses.replace(c, name=f"{c.name}-seeds-5-9",
-                                               label=f"{c.label}, seeds 5-9",
-                                               config=replaced(c.config, (("seed", 5),)))
-                           for c in (short_near, half)],
+    grid += [short_near, seeds_5_9(short_near), seeds_5_9(half),
         dataclasses.replace(
             near, name=f"{near.name}-walls-2x",
             env=replaced(near.env, (("worlds", WALLS_2X), ("random_layouts", 48))),
