@@ -100,14 +100,14 @@ class TrainConfig:
     such condition."""
     distill_filter: bool = True
     """[O] algo 'distill': the critics' filter on the term (Nair et al., 2018); False: the term
-    applies on every row where ``distill_where`` and ``distill_within`` put it (behaviour
-    cloning of the teacher)."""
+    applies on every row where ``distill_where``, ``distill_within`` and
+    ``distill_statics_beyond`` put it (behaviour cloning of the teacher)."""
     teacher_envs: int = 0
     """[O] algo 'distill': of the ``num_envs`` training envs, the first ``teacher_envs`` act with
     the frozen teacher's deterministic action wherever the term applies (``distill_where``,
-    ``distill_within``), so that the replay holds the teacher's own trajectories and the critics
-    learn what its actions are worth (a guide policy, as in jump-start RL, Uchendu et al., 2023);
-    0: the student acts in every env."""
+    ``distill_within``, ``distill_statics_beyond``), so that the replay holds the teacher's own
+    trajectories and the critics learn what its actions are worth (a guide policy, as in
+    jump-start RL, Uchendu et al., 2023); 0: the student acts in every env."""
     distill_init: bool = False
     """[O] algo 'distill': the student's actor and critics start as the source's (ft-sac's start,
     so its hidden sizes, observation and critics' inputs must be the source's) instead of new
