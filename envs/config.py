@@ -34,6 +34,10 @@ class EnvConfig:
     action_history: int = 0
     """[O] past commanded actions in the observation, newest first (0 = the paper; with latency
     they are the commands not yet executed; envs.observation)."""
+    progress_memory: int = 0
+    """[O] the horizon H (control steps) of the progress memory in the observation: the steps
+    since the distance to the goal last fell below its smallest value so far, over H, and how far
+    it is above that value (0 = none, the paper's observation; envs.observation)."""
     obs_beams: Optional[int] = None
     """[P] sparse beams the policy sees; None: 41 for raw (a 45-d state, Table 1), 60 for BIOM [O]."""
     reward: str = "plain"
@@ -151,7 +155,8 @@ class EnvConfig:
                      "w_max", "fov", "proximity_margin", "mover_proximity_margin"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
-        for name in ("lidar_noise", "motor_noise", "latency", "action_history", "range_min", "start_clearance",
+        for name in ("lidar_noise", "motor_noise", "latency", "action_history", "progress_memory",
+                     "range_min", "start_clearance",
                      "mover_clearance", "min_goal_distance", "random_circles", "random_boxes",
                      "random_movers"):
             if getattr(self, name) < 0:

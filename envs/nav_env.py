@@ -55,6 +55,8 @@ class SimState(NamedTuple):
     step: jnp.ndarray  # () int32, steps taken in this episode
     distance: jnp.ndarray  # () m to the goal
     stuck: jnp.ndarray  # () int32, consecutive invalid steps (IBRM)
+    best_distance: jnp.ndarray  # () m, the smallest distance to the goal of this episode so far
+    since_best: jnp.ndarray  # () int32, steps since the distance last fell below best_distance
     episode_return: jnp.ndarray  # () return so far
     history: jnp.ndarray  # (k, F) scan features, newest first
     episode: jnp.ndarray  # () int32, episodes started in this env
@@ -116,7 +118,8 @@ class NavEnv(Env):
         self._sparse_dirs = tuple(d[self.sparse] for d in self._full_dirs)
         layout = cfg.regions if cfg.regions != "auto" else ("dynamic" if self.has_movers else "static")
         self.observer = observation.make_observer(cfg.observation, angles[self.sparse], layout,
-                                                  cfg.region_edges, cfg.history, cfg.action_history)
+                                                  cfg.region_edges, cfg.history, cfg.action_history,
+                                                  cfg.progress_memory)
         self.reward_params = cfg.reward_params()
         self.fidelity_spec = cfg.fidelity_spec()
         self.diagonal = float(2 * np.sqrt(2) * self.scenes.half[0])
@@ -215,8 +218,10 @@ class NavEnv(Env):
         outcome = jnp.select([collided & ~by_mover, collided, reached, stuck, truncated],
                              [2, 3, 1, 5, 4], 0).astype(jnp.int32)
 
+        best, since_best = observation.next_best(sim.best_distance, sim.since_best, distance)
         stepped = sim._replace(pose=pose, vel=vel, pending=pending, step=step, distance=distance,
-                               stuck=stuck_count, episode_return=sim.episode_return + rew, key=key)
+                               stuck=stuck_count, best_distance=best, since_best=since_best,
+                               episode_return=sim.episode_return + rew, key=key)
         if auto_reset:
             fresh, fresh_centres = self._new_episode(k_episode, key, sim.episode + 1, sim.scene_cdf)
             next_sim, new_episode = _tree_where(done, fresh, stepped), done
@@ -345,13 +350,15 @@ class NavEnv(Env):
         goal_id = self.pair_goal_ids[sid, pid] if geodesic_goal else jnp.zeros((), jnp.int32)
         k_hist = self.observer.history
         stop = jnp.array([-1.0, 0.0])  # the action of v = 0, w = 0
+        distance = jnp.linalg.norm(goal - start[:2])
         sim = SimState(
             pose=start, goal=goal, vel=jnp.zeros(2),
             pending=jnp.tile(stop, (max(self.fidelity_spec.max_latency, cfg.action_history, 1), 1)),
             fidelity=fidelity.draw(jax.random.fold_in(key, 3), self.fidelity_spec),
             scene_id=sid, goal_id=goal_id, scene_cdf=scene_cdf, mover_offset=offset,
             step=jnp.zeros((), jnp.int32),
-            distance=jnp.linalg.norm(goal - start[:2]), stuck=jnp.zeros((), jnp.int32),
+            distance=distance, stuck=jnp.zeros((), jnp.int32), best_distance=distance,
+            since_best=jnp.zeros((), jnp.int32),
             episode_return=jnp.zeros(()), history=jnp.zeros((k_hist, self.observer.scan_size)),
             episode=jnp.asarray(episode, jnp.int32), key=sim_key)
         return sim, centres
@@ -369,8 +376,11 @@ class NavEnv(Env):
         heading = _wrap_angle(jnp.arctan2(sim.goal[1] - sim.pose[1], sim.goal[0] - sim.pose[0])
                               - sim.pose[2])
         actions = sim.pending[:cfg.action_history] if cfg.action_history else None
+        progress = observation.progress_memory(
+            sim.since_best, sim.distance, sim.best_distance, cfg.progress_memory,
+            self.diagonal) if cfg.progress_memory else None
         obs = observation.assemble(history, heading, sim.distance, sim.vel, self.diagonal,
-                                   cfg.v_max, cfg.w_max, actions)
+                                   cfg.v_max, cfg.w_max, actions, progress)
         if cfg.oracle_inputs:
             obs = jnp.concatenate([obs, self._privileged(sim, cfg.oracle_inputs)])
         return sim._replace(history=history), obs

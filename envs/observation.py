@@ -1,7 +1,7 @@
 """Observations: the raw sparse scan (plain SAC) and BIOM region statistics (L-SAC), paper Sec. 3.2.
 
 An observation is ``[scan features x history, actions x action_history, heading, distance, v,
-w]``, every entry in about [-1, 1]:
+w, progress memory]``, every entry in about [-1, 1]:
 
 - ``raw``: the sparse beams' ranges divided by the maximum range (41 beams by default: 45 values
   with the four below, as Table 1).
@@ -19,6 +19,11 @@ w]``, every entry in about [-1, 1]:
 - ``action_history = m`` adds the last m actions commanded (each (a0, a1) in [-1, 1], newest
   first; the stop action (-1, 0) before an episode's first): with latency, the commands not yet
   executed, the state a delayed system otherwise hides (m = 0: the paper's observation).
+- ``progress = H`` appends two entries after ``w``, a memory of the episode's progress that a
+  memoryless policy otherwise lacks (is this detour new, or has it been circling?): the control
+  steps since the distance to the goal last fell below its smallest value so far, over H (clipped
+  to 1), and how far it now is above that smallest value, over the arena diagonal (H = 0: none).
+  Both come from odometry and the goal alone, so a robot rebuilds them (``lt_sac.controller``).
 """
 from __future__ import annotations
 
@@ -43,10 +48,11 @@ class Observer(NamedTuple):
     scan_size: int  # features per scan
     history: int
     actions: int = 0  # past actions in the observation (action_history)
+    progress: int = 0  # steps that fill the progress memory's counter (0: no memory)
 
     @property
     def size(self) -> int:
-        return self.scan_size * self.history + 2 * self.actions + 4
+        return self.scan_size * self.history + 2 * self.actions + 4 + 2 * bool(self.progress)
 
 
 def region_members(angles: np.ndarray, regions: Sequence[tuple[float, float]]) -> tuple[np.ndarray, ...]:
@@ -74,22 +80,25 @@ def region_members(angles: np.ndarray, regions: Sequence[tuple[float, float]]) -
 
 def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
                   regions: Sequence[tuple[float, float]] | None = None, history: int = 1,
-                  actions: int = 0) -> Observer:
-    """An ``Observer`` for the sparse beams at ``angles`` (rad) with ``actions`` past actions."""
+                  actions: int = 0, progress: int = 0) -> Observer:
+    """An ``Observer`` for the sparse beams at ``angles`` (rad) with ``actions`` past actions and
+    a progress memory of horizon ``progress`` steps (0: none)."""
     if mode not in MODES:
         raise ValueError(f"observation {mode!r} is unknown; allowed: {', '.join(MODES)}")
     if history < 1:
         raise ValueError(f"history {history} must be >= 1")
     if actions < 0:
         raise ValueError(f"action_history {actions} must be >= 0")
+    if progress < 0:
+        raise ValueError(f"progress_memory {progress} must be >= 0")
     if mode == "raw":
-        return Observer("raw", (), len(angles), history, actions)
+        return Observer("raw", (), len(angles), history, actions, progress)
     if regions is None:
         if layout not in ("static", "dynamic"):
             raise ValueError(f"region layout {layout!r} is unknown; allowed: static, dynamic")
         regions = STATIC_REGIONS if layout == "static" else DYNAMIC_REGIONS
     members = region_members(angles, regions)
-    return Observer("biom", members, 4 * len(members), history, actions)
+    return Observer("biom", members, 4 * len(members), history, actions, progress)
 
 
 def bitonic_sort(values: jnp.ndarray, axis: int = -1) -> jnp.ndarray:
@@ -190,11 +199,28 @@ def scan_features(observer: Observer, ranges: jnp.ndarray, range_max: float) -> 
     return (stats * jnp.array([1.0, 1.0, 2.0, 1.0])).reshape(-1)
 
 
+def progress_memory(since_best: jnp.ndarray, distance: jnp.ndarray, best: jnp.ndarray,
+                    horizon: int, diagonal: float) -> jnp.ndarray:
+    """(2,) the progress memory's entries: ``since_best`` steps over ``horizon`` (clipped to 1),
+    and ``distance`` above the episode's ``best`` (m) over ``diagonal``."""
+    return jnp.stack([jnp.minimum(since_best / horizon, 1.0), (distance - best) / diagonal])
+
+
+def next_best(best: jnp.ndarray, since_best: jnp.ndarray,
+              distance: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The smallest distance (m) so far and the steps since it fell, after a step to ``distance``:
+    a distance below ``best`` restarts the count."""
+    closer = distance < best
+    return jnp.where(closer, distance, best), jnp.where(closer, 0, since_best + 1)
+
+
 def assemble(history: jnp.ndarray, heading: jnp.ndarray, distance: jnp.ndarray,
              vel: jnp.ndarray, diagonal: float, v_max: float, w_max: float,
-             actions: jnp.ndarray | None = None) -> jnp.ndarray:
+             actions: jnp.ndarray | None = None,
+             progress: jnp.ndarray | None = None) -> jnp.ndarray:
     """The observation from the scan-feature ``history`` (k, F), the past ``actions`` (m, 2)
-    (None: none), heading (rad), distance (m) and the executed (v, w)."""
+    (None: none), heading (rad), distance (m), the executed (v, w) and the ``progress`` memory's
+    (2,) entries (None: none)."""
     tail = jnp.stack([heading / jnp.pi, distance / diagonal, vel[0] / v_max, vel[1] / w_max])
     parts = [history.reshape(-1)] + ([actions.reshape(-1)] if actions is not None else []) + [tail]
-    return jnp.concatenate(parts)
+    return jnp.concatenate(parts + ([progress] if progress is not None else []))

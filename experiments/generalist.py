@@ -93,7 +93,11 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   as well (``distill_statics_beyond``: what is near is then the mover, so the specialist's answer
   to it is not taught for a wall's gap), at weight 0.5 (also with seeds 5-9) and 0.7, and within
   0.3 m of a mover; and the 0.5 m clone on one device (the five-device cells' walls were lower:
-  is it the devices?).
+  is it the devices?); and a memory of the episode's progress in the student's input
+  (``progress_memory``, ``PROGRESS`` steps: the steps since the distance to the goal last fell
+  to a new low, and how far it is above that low; the source sees none of it) for the walls'
+  timeouts, on the 0.5 m clones at weight 1.0 and 0.5 and on the 500 k clone (source and
+  student within the 10 minutes?), with seeds 5-9 as replicates.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -151,6 +155,10 @@ LONG = (("total_steps", 1_000_000), ("lr_end", 0.1))
 the learning rate decayed linearly to 10%."""
 LONG_WIDE = (("total_steps", 450_000), ("lr_end", 0.1), ("hidden", (128, 128)))
 """The same wall-clock spent on wider networks and fewer steps."""
+
+PROGRESS = 50
+"""The progress memory's horizon (``progress_memory``, ``envs.observation``): 50 control steps,
+10 s at dt = 0.2 s, a tenth of an episode's limit."""
 
 LEANER_LOOP = (("checkpoint_every", 10), ("eval_every", 10))
 """A checkpoint and an evaluation every 10 chunks instead of every 1 and 2: what they cost the
@@ -437,6 +445,13 @@ def cells(quick: bool = False) -> list[Cell]:
             near, name=near.name.replace("-within-0.5m-", "-within-0.5m-statics-beyond-0.5m-"),
             config=replaced(near.config, (("distill_statics_beyond", 0.5),)),
             label=near.label.replace("mover,", "mover with every static obstacle beyond 0.5 m,"))]
+    # a memory of the episode's progress in the student's input (the source has none), for the
+    # walls' timeouts: the 0.5 m clones at weight 1.0 and 0.5, and the 500 k one; replicates
+    near_500k = next(c for c in grid if c.name == near.name.replace("600k", "500k"))
+    remembering = [dataclasses.replace(
+        c, name=f"{c.name}-progress-{PROGRESS}", env=replaced(c.env, (("progress_memory", PROGRESS),)),
+        label=f"{c.label}, a progress memory of {PROGRESS} steps") for c in (near, half, near_500k)]
+    grid += remembering + [seeds_5_9(remembering[0]), seeds_5_9(remembering[2])]
     return [grid[5]] if quick else grid
 
 

@@ -20,9 +20,11 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
   policy was trained with, ``clip((x - mean) / sqrt(var + var_eps), -norm_clip, norm_clip)``);
   ``constants`` holds ``ln_eps``, ``var_eps``, ``norm_clip`` (``lt_sac.nn``, ``lt_sac.normalize``).
 - ``observation``: ``mode`` (``raw`` or ``biom``), ``history`` (scans stacked, newest first),
-  ``actions`` (past actions in the observation; absent: 0), ``source_history`` (how many scans
+  ``actions`` (past actions in the observation; absent: 0), ``progress`` (the progress memory's
+  horizon H in control steps; absent or 0: no memory), ``source_history`` (how many scans
   the source actor sees: ``view(s)`` keeps the newest ``source_history`` scans' features and
-  everything after the scans), ``regions`` (BIOM: indices
+  everything after the scans), ``source_progress`` (whether the source sees the memory; absent:
+  false, and ``view(s)`` drops its two entries), ``regions`` (BIOM: indices
   into the policy's beams per region; ``region_edges`` in degrees, for readers), ``range_min``,
   ``range_max`` (m), ``diagonal`` (m, the distance scale), ``v_max``, ``w_max`` (the velocity
   scales).
@@ -33,8 +35,11 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
   (where the policy came from; not read here).
 
 The observation (``envs.observation``) is ``[scan features x history, actions x m, heading / pi,
-distance / diagonal, v / v_max, w / w_max]``, the ``m`` past actions this controller commanded
-(in [-1, 1], newest first; the stop action (-1, 0) before the first, as at an episode's start).
+distance / diagonal, v / v_max, w / w_max, progress memory]``, the ``m`` past actions this
+controller commanded (in [-1, 1], newest first; the stop action (-1, 0) before the first, as at an
+episode's start); the memory (with ``progress`` H > 0) is ``min(n / H, 1)`` and ``(distance -
+best) / diagonal``, where ``best`` is the smallest distance to the goal since the goal was set and
+``n`` the scans since the distance last fell below it (0 at the first scan).
 Scan features: ``raw``, the ranges at the policy's beams over ``range_max``; ``biom``, per region
 min, mean, 2 x population standard deviation and median of those ranges over ``range_max``. heading = angle to the goal minus yaw, wrapped to
 [-pi, pi); (v, w) the velocity the robot drove over the last period (odometry's twist).
@@ -112,8 +117,17 @@ class Policy(NamedTuple):
         return int(self.meta["observation"].get("actions", 0))
 
     @property
+    def progress(self) -> int:
+        """The progress memory's horizon H (control steps; 0: no memory)."""
+        return int(self.meta["observation"].get("progress", 0))
+
+    def view_size(self, history: int, memory: bool) -> int:
+        """Values of an observation of ``history`` scans, with the memory's or without."""
+        return self.scan_size * history + 2 * self.actions + 4 + 2 * memory
+
+    @property
     def obs_size(self) -> int:
-        return self.scan_size * self.meta["observation"]["history"] + 2 * self.actions + 4
+        return self.view_size(self.meta["observation"]["history"], self.progress > 0)
 
 
 class Command(NamedTuple):
@@ -199,8 +213,13 @@ def _check(policy: Policy) -> None:
     for r in policy.regions:
         if r.ndim != 1 or len(r) == 0 or r.min() < 0 or r.max() >= beams:
             raise ValueError(f"region {r.tolist()} must hold indices into the {beams} beams")
+    if policy.progress < 0 or (obs.get("source_progress") and not policy.progress):
+        raise ValueError(f"progress {policy.progress} with source_progress "
+                         f"{obs.get('source_progress')}: a horizon >= 0, and a source sees a "
+                         f"memory only where the policy has one")
     expected = {"actor": (policy.obs_size, 4), "fusion": (policy.obs_size, 2),
-                "source": (policy.scan_size * obs["source_history"] + 2 * policy.actions + 4, 4)}
+                "source": (policy.view_size(obs["source_history"],
+                                            bool(obs.get("source_progress"))), 4)}
     for name, sizes in expected.items():
         net = getattr(policy, name)
         if net is not None and net.sizes != sizes:
@@ -256,9 +275,10 @@ def act(policy: Policy, obs: np.ndarray) -> np.ndarray:
     combine = meta["policy"]["combine"]
     if combine == "plain":
         return a_own
-    keep = policy.scan_size * meta["observation"]["source_history"]
-    scans = policy.scan_size * meta["observation"]["history"]
-    view = np.concatenate([obs[..., :keep], obs[..., scans:]], axis=-1)
+    spec = meta["observation"]
+    keep, scans = policy.scan_size * spec["source_history"], policy.scan_size * spec["history"]
+    end = policy.obs_size - (2 if policy.progress and not spec.get("source_progress") else 0)
+    view = np.concatenate([obs[..., :keep], obs[..., scans:end]], axis=-1)
     a_source = deterministic_action(policy.source, view, constants)
     if combine == "residual":
         return np.clip(a_source + a_own, -1.0, 1.0)
@@ -321,15 +341,20 @@ def scan_features(policy: Policy, ranges: np.ndarray) -> np.ndarray:
 
 
 def observation(policy: Policy, history: np.ndarray, pose: np.ndarray, vel: np.ndarray,
-                goal: np.ndarray, actions: Optional[np.ndarray] = None) -> np.ndarray:
+                goal: np.ndarray, actions: Optional[np.ndarray] = None,
+                progress: Optional[tuple[int, float]] = None) -> np.ndarray:
     """The observation from scan-feature ``history`` (history, scan_size), newest first, the past
     ``actions`` (m, 2), newest first (None: none), pose (x m, y m, yaw rad), the driven (v m/s,
-    w rad/s) and the goal (x, y) m, all in one frame."""
+    w rad/s) and the goal (x, y) m, all in one frame, and ``progress`` (the scans since the
+    distance last fell below its smallest value, that value in m; None: no memory)."""
     obs = policy.meta["observation"]
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
     heading = wrap_angle(math.atan2(dy, dx) - pose[2])
     tail = [heading / math.pi, math.hypot(dx, dy) / obs["diagonal"], vel[0] / obs["v_max"],
             vel[1] / obs["w_max"]]
+    if progress is not None:
+        since, best = progress
+        tail += [min(since / policy.progress, 1.0), (math.hypot(dx, dy) - best) / obs["diagonal"]]
     past = [] if actions is None else [np.asarray(actions, np.float64).reshape(-1)]
     return np.concatenate([np.asarray(history, np.float64).reshape(-1), *past, tail])
 
@@ -343,22 +368,23 @@ def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
 class Controller:
     """The policy in a control loop: ``step`` per scan returns a ``Command``. It keeps the scan
     history (filled with the first scan after ``reset``, as the simulator fills it at an
-    episode's start) and refuses, with a zero command and a reason, a scan without any valid
+    episode's start) and the progress memory's count and smallest distance, and refuses, with a zero command and a reason, a scan without any valid
     return (every range inf, NaN or 0: a sensor fault, or nothing within range_max), a
     non-finite pose or velocity, no goal, and a reached goal; each refusal restarts the history
-    (and the past actions of the observation, which then read as stops).
+    (and the past actions of the observation, which then read as stops, and the memory).
     Commands are clamped to ``v_limit``, ``w_limit`` (the Burger's by default)."""
 
     def __init__(self, policy: Policy, v_limit: float = BURGER_V_MAX, w_limit: float = BURGER_W_MAX):
         self.policy, self.v_limit, self.w_limit = policy, v_limit, w_limit
         self._maps: dict = {}
-        self.history: Optional[np.ndarray] = None
-        self.actions = np.tile(STOP, (policy.actions, 1))
+        self.reset()
 
     def reset(self) -> None:
-        """Forget the scan history and the past actions (a new goal: a new episode)."""
-        self.history = None
+        """Forget the scan history, the past actions and the progress memory (a new goal: a new
+        episode)."""
+        self.history: Optional[np.ndarray] = None
         self.actions = np.tile(STOP, (self.policy.actions, 1))
+        self.since_best, self.best_distance = 0, math.inf
 
     def beams(self, count: int, angle_min: float, angle_increment: float):
         """``beam_map`` of the policy's beams for this scan layout (cached per layout)."""
@@ -404,7 +430,11 @@ class Controller:
             self.history = np.broadcast_to(features, (obs["history"], features.size)).copy()
         else:
             self.history = np.concatenate([features[None], self.history[:-1]], axis=0)
-        o = observation(self.policy, self.history, pose, vel, goal, self.actions)
+        closer = distance < self.best_distance  # always at the first scan (best is inf)
+        self.since_best = 0 if closer else self.since_best + 1
+        self.best_distance = min(distance, self.best_distance)
+        o = observation(self.policy, self.history, pose, vel, goal, self.actions,
+                        (self.since_best, self.best_distance) if self.policy.progress else None)
         a = act(self.policy, o)
         pushed = np.concatenate([np.clip(a, -1.0, 1.0)[None], self.actions])
         self.actions = pushed[:self.policy.actions]

@@ -33,7 +33,7 @@ from lt_sac.sac import Agent, gaussian_agent
 FUSION_ALGOS = ("t-sac", "lt-sac", "zero-shot")
 TRANSFER_ALGOS = FUSION_ALGOS + ("ft-sac", "f-sac", "residual", "distill")
 OBSERVATION_FIELDS = ("observation", "regions", "region_edges", "history", "action_history",
-                      "obs_beams", "n_beams", "fov", "range_max")
+                      "progress_memory", "obs_beams", "n_beams", "fov", "range_max")
 """Env options that shape the observation: a pretrained actor only fits a target that matches."""
 
 
@@ -54,33 +54,41 @@ def observation_options(env_options: dict) -> dict:
 
 STACKING_ALGOS = FUSION_ALGOS + ("residual", "distill")
 """Algorithms whose pretrained actor acts beside the new one, so the target may stack more scans
-(``history``) than the source: the source actor sees the newest of them (``source_view``)."""
+(``history``) than the source, and may add a progress memory (``progress_memory``) the source
+lacks: the source actor sees the newest scans and no memory (``source_view``)."""
 
 
 def observation_mismatch(source: dict, target: dict, algo: str) -> dict:
     """The observation options (``OBSERVATION_FIELDS``) that keep a pretrained actor from acting
-    in the target, as {option: (source, target)}; empty when it fits. A target ``history`` at
-    least the source's is allowed for ``STACKING_ALGOS``."""
+    in the target, as {option: (source, target)}; empty when it fits. For ``STACKING_ALGOS`` a
+    target ``history`` at least the source's is allowed, and a ``progress_memory`` where the
+    source has none."""
     diff = {k: (source.get(k), target.get(k)) for k in OBSERVATION_FIELDS
             if source.get(k) != target.get(k)}
     if algo in STACKING_ALGOS and "history" in diff:
         src, dst = (x if x is not None else 1 for x in diff["history"])
         if dst >= src:
             del diff["history"]
+    if algo in STACKING_ALGOS and "progress_memory" in diff and not source.get("progress_memory"):
+        del diff["progress_memory"]
     return diff
 
 
 def source_view(source: dict, target: dict, obs_size: int):
     """``view(obs)``: what the pretrained actor sees of a target observation of ``obs_size``
-    values, ``[scan features x k, actions x m, heading, distance, v, w]``: the newest ``k_source``
-    scans' features (they lead) and everything after the scans; the observation itself when
-    ``history`` matches."""
+    values, ``[scan features x k, actions x m, heading, distance, v, w, progress memory]``: the
+    newest ``k_source`` scans' features (they lead) and everything after the scans but the
+    memory's two entries when the source has no memory; the observation itself when ``history``
+    and the memory match."""
     k_src, k_dst = source.get("history") or 1, target.get("history") or 1
-    if k_src == k_dst:
+    memory = 2 * bool(target.get("progress_memory"))
+    dropped = memory if not source.get("progress_memory") else 0
+    if k_src == k_dst and not dropped:
         return lambda obs: obs
-    scans = obs_size - 4 - 2 * (target.get("action_history") or 0)
+    scans = obs_size - 4 - 2 * (target.get("action_history") or 0) - memory
     keep = scans // k_dst * k_src
-    return lambda obs: jnp.concatenate([obs[..., :keep], obs[..., scans:]], axis=-1)
+    return lambda obs: jnp.concatenate([obs[..., :keep], obs[..., scans:obs_size - dropped]],
+                                       axis=-1)
 
 
 def check_compatible(pre: Pretrained, obs_size: int, action_size: int, env_options: dict,

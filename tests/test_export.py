@@ -3,8 +3,9 @@ files and bad input.
 
 Parity: for every kind of policy (plain SAC with observation normalisation and layer norm, BIOM
 with a scan history, T-SAC fusion over a normalised source with a longer history than the
-source's, LT-SAC fusion over BIOM, residual, zero-shot, FT-SAC inheriting a normalised source's
-networks, past actions in the observation of a policy with a randomised latency) a run folder is
+source's and a progress memory it lacks, LT-SAC fusion over BIOM, residual, zero-shot, FT-SAC
+inheriting a normalised source's networks, a distilled student with a progress memory, past
+actions in the observation of a policy with a randomised latency) a run folder is
 written in-process (freshly initialised networks, as the training CLI
 lays them out), exported with ``lt_sac.export.run_policy``, and 1000 simulator states (8 envs x 125
 steps driven by the jitted policy ``Agent.act``) are replayed through ``Controller.step`` from the
@@ -42,13 +43,14 @@ CASES = {  # name: TrainConfig fields; "pretrained" names another case
                     env=SHORT),
     "src-biom": dict(algo="l-sac", scenario="e", hidden=(8,), env={"history": 2, **SHORT}),
     "t-sac": dict(algo="t-sac", scenario="b", hidden=(8,), pretrained="src-raw",
-                  env={"history": 2, **SHORT}, w_min=0.45, w_max=0.55),
+                  env={"history": 2, "progress_memory": 20, **SHORT}, w_min=0.45, w_max=0.55),
     "lt-sac": dict(algo="lt-sac", scenario="e", hidden=(8,), pretrained="src-biom",
                    env={"history": 3, **SHORT}),
     "residual": dict(algo="residual", scenario="a", hidden=(8,), pretrained="src-raw", env=SHORT),
     "zero-shot": dict(algo="zero-shot", scenario="e", hidden=(8,), pretrained="src-biom", env=SHORT),
     "ft-sac": dict(algo="ft-sac", scenario="b", hidden=(16, 16), pretrained="src-raw", env=SHORT),
-    "distill": dict(algo="distill", scenario="b", hidden=(8,), pretrained="src-raw", env=SHORT),
+    "distill": dict(algo="distill", scenario="b", hidden=(8,), pretrained="src-raw",
+                    env={"progress_memory": 50, **SHORT}),
     "actions": dict(algo="sac", scenario="c", hidden=(8,),  # and critics with privileged inputs
                     env={"action_history": 2, "randomize": (("latency", 0, 2),), "reward": "geodesic",
                          "privileged": ("geodesic", "fidelity"), "wheel_limited_actions": True,
@@ -167,6 +169,7 @@ def test_the_file_carries_what_each_policy_needs(run_folder, exported):
     fused = parse_policy(exported("t-sac").arrays)
     obs = fused.meta["observation"]
     assert (fused.meta["policy"]["combine"], obs["history"], obs["source_history"]) == ("fusion", 2, 1)
+    assert (obs["progress"], obs["source_progress"], fused.obs_size) == (20, False, 2 * 41 + 6)
     assert (fused.meta["policy"]["w_min"], fused.meta["policy"]["w_max"]) == (0.45, 0.55)
     assert fused.source.input_mean is not None and fused.fusion is not None
     assert fused.meta["provenance"]["pretrained"] == str(run_folder("src-raw").path)

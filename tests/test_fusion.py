@@ -312,20 +312,26 @@ def test_incompatible_pretrained_run_names_both_sides(biom_source):
 
 
 @pytest.mark.slow
-def test_a_single_scan_source_acts_on_the_newest_scan_of_a_stacked_target(biom_source):
-    config = _target("residual", biom_source, env=(("history", 3),))
+@pytest.mark.parametrize("memory", [(), (("progress_memory", 10),)])
+def test_a_single_scan_source_acts_on_the_newest_scan_of_a_stacked_target(biom_source, memory):
+    env = (("history", 3),) + memory
+    config = _target("residual", biom_source, env=env)
     trainer = make_trainer(config)
     pre = load_pretrained(biom_source)
     obs = jax.jit(jax.vmap(trainer.env.reset))(jax.random.split(jax.random.PRNGKey(0), 8)).obs
-    assert obs.shape == (8, 3 * 32 + 4)
+    assert obs.shape == (8, 3 * 32 + 4 + 2 * len(memory))
     params = trainer.agent.init(jax.random.PRNGKey(1))
-    newest = jnp.concatenate([obs[:, :32], obs[:, -4:]], axis=1)  # the source's 36-d view
+    newest = jnp.concatenate([obs[:, :32], obs[:, 96:100]], axis=1)  # the source's 36-d view
     expected = jnp.clip(deterministic_action(pre.actor, newest) + deterministic_action(params, obs),
                         -1.0, 1.0)
     np.testing.assert_allclose(trainer.agent.act(params, obs, config.hyper()), expected, atol=1e-6)
     # Fine-tuning starts from the source's networks, so their input must match exactly.
     with pytest.raises(ValueError, match=r"'history': \(None, 3\)|'history': \(1, 3\)"):
-        make_trainer(_target("ft-sac", biom_source, env=(("history", 3),)))
+        make_trainer(_target("ft-sac", biom_source, env=env))
+    if memory:  # a memory only the source has: the target cannot rebuild it for the source
+        with pytest.raises(ValueError, match=r"'progress_memory': \(10, None\)"):
+            check_compatible(pre._replace(env_options={**pre.env_options, **dict(memory)}),
+                             3 * 32 + 4, 2, {"history": 3}, "residual")
 
 
 def test_transfer_without_pretrained_is_a_clear_error(tmp_path):

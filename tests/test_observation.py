@@ -261,6 +261,7 @@ def test_empty_region_raises_value_error_naming_it():
     ({"regions": "diagonal"}, "'diagonal'"),
     ({"observation": "biom", "region_edges": ((-90, 90),)}, r"-90, 90"),
     ({"history": 0}, "history = 0"),
+    ({"progress_memory": -1}, "progress_memory = -1"),
 ])
 def test_bad_observation_options_raise_value_error(options, pattern):
     with pytest.raises(ValueError, match=pattern):
@@ -292,3 +293,31 @@ def test_past_actions_sit_between_the_scans_and_the_tail_newest_first():
     np.testing.assert_allclose(other, np.asarray(base.obs), atol=1e-6)  # the rest unchanged
     low, high = observation_bounds(env)
     assert (low[41:45] == -1).all() and (high[41:45] == 1).all() and low[-4] == -1
+
+
+def test_the_progress_memory_counts_the_steps_since_the_closest_approach():
+    env = envs.make("a", progress_memory=4, episode_pairs=8)
+    plain = envs.make("a", episode_pairs=8)
+    assert env.observation_size == plain.observation_size + 2
+    step, plain_step = jax.jit(env.step), jax.jit(plain.step)
+    state = jax.jit(env.reset)(jax.random.key(3))
+    base = jax.jit(plain.reset)(jax.random.key(3))
+    np.testing.assert_array_equal(np.asarray(state.obs[-2:]), [0.0, 0.0])
+    best, since = float(state.pipeline_state.distance), 0
+    counts = []
+    # stand still (the count climbs past the horizon), turn away, then steer at the goal
+    for t in range(40):
+        heading = float(state.obs[41]) * np.pi
+        action = ([-1.0, 0.0] if t < 6 else [-1.0, 1.0] if t < 9
+                  else [1.0, float(np.clip(2.0 * heading, -1, 1))] if t < 30 else [1.0, 1.0])
+        state, base = step(state, jnp.array(action)), plain_step(base, jnp.array(action))
+        assert not state.done, "the episode ended: the test needs one episode"
+        d = float(state.metrics["distance"])
+        best, since = (d, 0) if d < best else (best, since + 1)
+        counts.append(since)
+        np.testing.assert_allclose(np.asarray(state.obs[-2:]),
+                                   [min(since / 4, 1.0), (d - best) / env.diagonal], atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(state.obs[:-2]), np.asarray(base.obs))
+    assert max(counts) > 4 and counts.count(0) >= 5, counts  # clipped, and restarted
+    low, high = observation_bounds(env)
+    assert (low[-2:] == 0).all() and (high[-2:] == 1).all() and low[-6] == -1
