@@ -97,7 +97,8 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   (``progress_memory``, ``PROGRESS`` steps: the steps since the distance to the goal last fell
   to a new low, and how far it is above that low; the source sees none of it) for the walls'
   timeouts, on the 0.5 m clones at weight 1.0 and 0.5 and on the 500 k clone (source and
-  student within the 10 minutes?), with seeds 5-9 as replicates.
+  student within the 10 minutes?), with seeds 5-9 as replicates, and on the 500 k clone with a
+  horizon of twice ``PROGRESS``.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -446,11 +447,14 @@ def cells(quick: bool = False) -> list[Cell]:
             config=replaced(near.config, (("distill_statics_beyond", 0.5),)),
             label=near.label.replace("mover,", "mover with every static obstacle beyond 0.5 m,"))]
     # a memory of the episode's progress in the student's input (the source has none), for the
-    # walls' timeouts: the 0.5 m clones at weight 1.0 and 0.5, and the 500 k one; replicates
+    # walls' timeouts: the 0.5 m clones at weight 1.0 and 0.5, and the 500 k one (also with twice
+    # the horizon); replicates
     near_500k = next(c for c in grid if c.name == near.name.replace("600k", "500k"))
     remembering = [dataclasses.replace(
-        c, name=f"{c.name}-progress-{PROGRESS}", env=replaced(c.env, (("progress_memory", PROGRESS),)),
-        label=f"{c.label}, a progress memory of {PROGRESS} steps") for c in (near, half, near_500k)]
+        c, name=f"{c.name}-progress-{steps}", env=replaced(c.env, (("progress_memory", steps),)),
+        label=f"{c.label}, a progress memory of {steps} steps")
+        for c, steps in ((near, PROGRESS), (half, PROGRESS), (near_500k, PROGRESS),
+                         (near_500k, 2 * PROGRESS))]
     grid += remembering + [seeds_5_9(remembering[0]), seeds_5_9(remembering[2])]
     return [grid[5]] if quick else grid
 
