@@ -48,7 +48,7 @@ class Observer(NamedTuple):
     scan_size: int  # features per scan
     history: int
     actions: int = 0  # past actions in the observation (action_history)
-    progress: int = 0  # steps that fill the progress memory's counter (0: no memory)
+    progress: int = 0  # the progress memory's horizon, control steps (0: no memory)
 
     @property
     def size(self) -> int:

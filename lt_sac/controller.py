@@ -368,10 +368,11 @@ def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
 class Controller:
     """The policy in a control loop: ``step`` per scan returns a ``Command``. It keeps the scan
     history (filled with the first scan after ``reset``, as the simulator fills it at an
-    episode's start) and the progress memory's count and smallest distance, and refuses, with a zero command and a reason, a scan without any valid
-    return (every range inf, NaN or 0: a sensor fault, or nothing within range_max), a
-    non-finite pose or velocity, no goal, and a reached goal; each refusal restarts the history
-    (and the past actions of the observation, which then read as stops, and the memory).
+    episode's start) and the progress memory's count and smallest distance, and refuses, with a
+    zero command and a reason, a scan without any valid return (every range inf, NaN or 0: a
+    sensor fault, or nothing within range_max), a non-finite pose or velocity, no goal, and a
+    reached goal; each refusal restarts the history, the past actions of the observation (which
+    then read as stops) and the memory.
     Commands are clamped to ``v_limit``, ``w_limit`` (the Burger's by default)."""
 
     def __init__(self, policy: Policy, v_limit: float = BURGER_V_MAX, w_limit: float = BURGER_W_MAX):
