@@ -349,12 +349,12 @@ def observation(policy: Policy, history: np.ndarray, pose: np.ndarray, vel: np.n
     distance last fell below its smallest value, that value in m; None: no memory)."""
     obs = policy.meta["observation"]
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
-    heading = wrap_angle(math.atan2(dy, dx) - pose[2])
-    tail = [heading / math.pi, math.hypot(dx, dy) / obs["diagonal"], vel[0] / obs["v_max"],
+    heading, distance = wrap_angle(math.atan2(dy, dx) - pose[2]), math.hypot(dx, dy)
+    tail = [heading / math.pi, distance / obs["diagonal"], vel[0] / obs["v_max"],
             vel[1] / obs["w_max"]]
     if progress is not None:
         since, best = progress
-        tail += [min(since / policy.progress, 1.0), (math.hypot(dx, dy) - best) / obs["diagonal"]]
+        tail += [min(since / policy.progress, 1.0), (distance - best) / obs["diagonal"]]
     past = [] if actions is None else [np.asarray(actions, np.float64).reshape(-1)]
     return np.concatenate([np.asarray(history, np.float64).reshape(-1), *past, tail])
 
