@@ -158,29 +158,52 @@ def mover_positions(movers: Movers, offset: jnp.ndarray, t: jnp.ndarray) -> jnp.
 def static_clearance(scene: Scene, px: jnp.ndarray, py: jnp.ndarray) -> jnp.ndarray:
     """Distance (m) from points ``(px, py)`` (any shape) to the nearest wall or static shape."""
     d = geometry.sdf_walls(px, py, scene.half)
-    for i in range(scene.circles.shape[-2]):
-        c = scene.circles[..., i, :]
-        d = jnp.minimum(d, geometry.sdf_circle(px, py, c[..., 0], c[..., 1], c[..., 2]))
-    for i in range(scene.boxes.shape[-2]):
-        b = scene.boxes[..., i, :]
-        d = jnp.minimum(d, geometry.sdf_box(px, py, *(b[..., k] for k in range(6))))
+    # Every slot at once, (..., C) and (..., B), then a min over slots: XLA computes the reduction
+    # once, where the chain of minimums of a loop over slots was copied into each consumer's fusion
+    # (that copy made the env step's compile 2.5x longer and its run 1.3x slower).
+    qx, qy = jnp.asarray(px)[..., None], jnp.asarray(py)[..., None]
+    c, b = scene.circles, scene.boxes
+    for slots in (geometry.sdf_circle(qx, qy, c[..., 0], c[..., 1], c[..., 2]),
+                  geometry.sdf_box(qx, qy, *(b[..., k] for k in range(6)))):
+        if slots.shape[-1]:
+            d = jnp.minimum(d, jnp.min(slots, axis=-1))
     return d
 
 
 _static_clearance_jit = jax.jit(static_clearance)
 
 
+def _bucket(n: int) -> int:
+    """The power of two >= ``n`` (>= 1): the padded length of a host clearance call's axis."""
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def _pad_rows(rows: np.ndarray, pad: list[float]) -> np.ndarray:
+    """``rows`` (K, F) padded with rows ``pad`` to ``_bucket(K)``."""
+    rows = np.asarray(rows, np.float32)
+    return np.concatenate([rows, np.tile(np.float32(pad), (_bucket(len(rows)) - len(rows), 1))])
+
+
 def static_clearance_on_host(scene: Scene, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """``static_clearance`` of host arrays as one compiled call (NumPy result): run op by op it
-    costs seconds when an env is built."""
-    return np.asarray(_static_clearance_jit(scene, jnp.asarray(px, jnp.float32),
-                                            jnp.asarray(py, jnp.float32)))
+    """``static_clearance`` of host arrays as one compiled call (NumPy result, ``px``'s shape): run
+    op by op it costs seconds when an env is built. The slots (padded as ``build_scene`` pads them)
+    and the points are padded to powers of two, so the many layouts of a pool share a few compiles;
+    padding changes no value (a far slot is never the nearest, each point is computed alone)."""
+    x, y = np.ravel(np.asarray(px, np.float32)), np.ravel(np.asarray(py, np.float32))
+    n = _bucket(x.size)
+    padded = scene._replace(circles=_pad_rows(scene.circles, [FAR, FAR, 0.0]),
+                            boxes=_pad_rows(scene.boxes, [FAR, FAR, 0.0, 0.0, 1.0, 0.0]),
+                            circle_active=None, box_active=None, movers=None,
+                            half=np.float32(scene.half))
+    d = _static_clearance_jit(padded, np.pad(x, (0, n - x.size)), np.pad(y, (0, n - y.size)))
+    return np.asarray(d)[:x.size].reshape(np.shape(px))
 
 
 def mover_clearance(movers: Movers, centres: jnp.ndarray, px, py) -> jnp.ndarray:
-    """Distance (m) from points ``(px, py)`` to the nearest mover surface; ``centres`` is (M, 2)."""
-    d = jnp.full(jnp.shape(px), jnp.inf)
-    for i in range(centres.shape[-2]):
-        d = jnp.minimum(d, geometry.sdf_circle(px, py, centres[..., i, 0], centres[..., i, 1],
-                                               movers.radius[..., i]))
-    return d
+    """Distance (m) from points ``(px, py)`` to the nearest mover surface; ``centres`` is (M, 2).
+    A min over the mover axis, as ``static_clearance``."""
+    if not centres.shape[-2]:
+        return jnp.full(jnp.shape(px), jnp.inf)
+    d = geometry.sdf_circle(jnp.asarray(px)[..., None], jnp.asarray(py)[..., None],
+                            centres[..., 0], centres[..., 1], movers.radius)
+    return jnp.min(d, axis=-1)

@@ -12,7 +12,8 @@ from scipy import ndimage
 import envs
 from envs import scenarios, worlds
 from envs.freespace import is_connected
-from envs.scene import Slots, build_scene, mover_positions, slots_of
+from envs.scene import (Slots, build_scene, mover_positions, slots_of, static_clearance,
+                        static_clearance_on_host)
 
 ROBOT_RADIUS, CLEARANCE, MOVER_CLEARANCE, MIN_GOAL = 0.105, 0.35, 0.6, 2.0
 POOL_ORDER = ("a", "b", "c", "d", "e", "f")  # the pool fixture is make("a,b,c,d,e,f")
@@ -38,6 +39,21 @@ def _scene(spec):
 def test_paper_scenarios_have_connected_free_space(name, specs, ref):
     assert is_connected(_scene(specs[name]), ROBOT_RADIUS, CLEARANCE)
     assert independent_connected(specs[name], ref)
+
+
+@pytest.mark.parametrize("name, shape", [("c", (1,)), ("c", (7,)), ("f", (1000,)), ("d", (5, 3)),
+                                         ("a", (120, 120))])
+def test_host_clearance_is_the_traced_one_whatever_the_padding(name, shape, specs, ref):
+    # the host call pads slots and points to powers of two (13 circles and boxes in (c) -> 16,
+    # 7 points -> 8, a 120 x 120 grid -> 16384): every value stays the traced function's, bit
+    # for bit, and the NumPy reference's to float32 rounding
+    scene = _scene(specs[name])
+    xy = np.random.default_rng(len(shape)).uniform(-3.2, 3.2, (2, *shape)).astype(np.float32)
+    host = static_clearance_on_host(scene, xy[0], xy[1])
+    assert host.shape == shape
+    traced = jax.jit(static_clearance)(jax.tree_util.tree_map(jnp.asarray, scene), *xy)
+    np.testing.assert_array_equal(host, np.asarray(traced))
+    np.testing.assert_allclose(host, ref.static_sdf(specs[name], xy[0], xy[1]), atol=1e-5)
 
 
 def _wall_spec(gap):
