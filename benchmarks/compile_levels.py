@@ -1,7 +1,8 @@
 """What XLA's backend optimisation level 0 buys and costs per program of a run (the choice behind
 ``TrainConfig.quick_compile`` and the CLI's ``quick_compile=("init",)``).
 
-The programs of ``lt_sac.sweep.Sweep`` for one run of ``--preset`` on ``--scenario`` (init: the
+The programs of ``lt_sac.sweep.Sweep`` for one run of ``--preset`` on ``--scenario``, or for the
+sweep of a saved run folder (``--run``: its ``config.json``, e.g. a generalist cell's) (init: the
 networks, envs and the replay prefill; chunk: ``chunk_iterations`` iterations of env step and
 update; evaluation: ``eval_trials`` deterministic trials), each lowered once and compiled
 ``--rounds`` times at XLA's default level (the process's ``XLA_FLAGS``) and at level 0
@@ -10,7 +11,7 @@ compile seconds of one program alone on the machine. Then each compiled chunk an
 timed as a ``harness.Cell`` (both levels interleaved, with their load): seconds per chunk
 iteration and per evaluation. Init runs once per run, so only its compile is reported.
 
-    python benchmarks/compile_levels.py [--preset cautious] [--scenario a] [--rounds 2]
+    python benchmarks/compile_levels.py [--preset cautious] [--scenario a] [--run DIR] [--rounds 2]
         [--repeats 3] [--min-time 1.0] [--quick] [--out benchmarks/results/compile_levels.json]
 """
 from __future__ import annotations
@@ -25,6 +26,7 @@ import jax
 
 import harness
 from lt_sac.config import PRESETS, PROGRAMS, make_config
+from lt_sac.runfolder import read_config
 from lt_sac.sweep import QUICK_OPTIONS, Sweep, sweep_runs
 from lt_sac.train import validate_env
 from lt_sac.trainer import policy_params
@@ -66,6 +68,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--preset", default="cautious", choices=sorted(PRESETS))
     p.add_argument("--scenario", default="a")
+    p.add_argument("--run", type=Path, help="a run folder: its config and runs instead of --preset "
+                                            "and --scenario")
     p.add_argument("--rounds", type=int, default=2, help="compiles per program and level")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--min-time", type=float, default=1.0)
@@ -77,12 +81,19 @@ def main(argv=None) -> int:
     if min(args.rounds, args.repeats) < 1 or not args.min_time > 0:
         p.error(f"--rounds {args.rounds} and --repeats {args.repeats} must be >= 1 and --min-time "
                 f"{args.min_time} > 0")
+    if args.run is not None and not (args.run / "config.json").is_file():
+        p.error(f"--run {args.run}: no config.json there (a run folder of python -m lt_sac.train)")
     try:
-        config = make_config(args.preset, scenario=args.scenario)
+        if args.run is not None:
+            saved = read_config(args.run)
+            config, runs = saved.config, saved.runs
+        else:
+            config = make_config(args.preset, scenario=args.scenario)
+            runs = sweep_runs(config, {})
         validate_env(config)
     except ValueError as e:
         p.error(str(e))
-    compiled = Sweep(config, sweep_runs(config, {}))
+    compiled = Sweep(config, runs)
     medians, executables = compile_times({p: compiled.lower(p) for p in PROGRAMS}, args.rounds)
     cells = run_cells(compiled, executables, config.chunk_iterations)
     harness.run_interleaved(cells, args.repeats, args.min_time, "chunk and evaluation")
@@ -94,8 +105,9 @@ def main(argv=None) -> int:
         cost = [f"{run_s[(program, lv)]:>14.3f}" if (program, lv) in run_s else f"{'-':>14}"
                 for lv in LEVELS]
         print(f"{program:<11} {per['default']:>18.2f} {per['0']:>18.2f} {cost[0]} {cost[1]}")
-    harness.write_json(args.out, {**harness.run_meta(preset=args.preset, scenario=args.scenario,
-                                                     rounds=args.rounds),
+    source = {"run": str(args.run)} if args.run is not None else \
+        {"preset": args.preset, "scenario": args.scenario}
+    harness.write_json(args.out, {**harness.run_meta(**source, rounds=args.rounds),
                                   "compile_s": medians, "runs": runs})
     print(f"wrote {args.out}")
     return 0

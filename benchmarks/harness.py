@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import jax
-import jax.numpy as jnp
 import jaxlib
 import numpy as np
 
@@ -82,9 +81,10 @@ def compile_ahead(fn: Callable, *args, donate: tuple[int, ...] = (0,)) -> tuple[
 
 
 def fresh(tree: Any) -> Any:
-    """A copy of ``tree`` with every leaf in its own buffer: a donated carry must not hold one
-    buffer twice (an init that sets target networks to the networks' own arrays does)."""
-    return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
+    """A copy of ``tree`` with every leaf in its own buffer, on its own sharding (a sweep's state
+    split over devices stays split): a donated carry must not hold one buffer twice (an init that
+    sets target networks to the networks' own arrays does)."""
+    return jax.tree_util.tree_map(lambda x: jax.device_put(x, x.sharding, may_alias=False), tree)
 
 
 class Cell:

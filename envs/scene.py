@@ -160,7 +160,8 @@ def static_clearance(scene: Scene, px: jnp.ndarray, py: jnp.ndarray) -> jnp.ndar
     d = geometry.sdf_walls(px, py, scene.half)
     # Every slot at once, (..., C) and (..., B), then a min over slots: XLA computes the reduction
     # once, where the chain of minimums of a loop over slots was copied into each consumer's fusion
-    # (that copy made the env step's compile 2.5x longer and its run 1.3x slower).
+    # (a generalist run's programs then compiled 1.6-1.7x longer and its chunk ran 1.4x slower:
+    # benchmarks/results/compile_levels_generalist*.json).
     qx, qy = jnp.asarray(px)[..., None], jnp.asarray(py)[..., None]
     c, b = scene.circles, scene.boxes
     for slots in (geometry.sdf_circle(qx, qy, c[..., 0], c[..., 1], c[..., 2]),
