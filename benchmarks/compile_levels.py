@@ -81,19 +81,17 @@ def main(argv=None) -> int:
     if min(args.rounds, args.repeats) < 1 or not args.min_time > 0:
         p.error(f"--rounds {args.rounds} and --repeats {args.repeats} must be >= 1 and --min-time "
                 f"{args.min_time} > 0")
-    if args.run is not None and not (args.run / "config.json").is_file():
-        p.error(f"--run {args.run}: no config.json there (a run folder of python -m lt_sac.train)")
     try:
         if args.run is not None:
             saved = read_config(args.run)
-            config, runs = saved.config, saved.runs
+            config, sweep = saved.config, saved.runs
         else:
             config = make_config(args.preset, scenario=args.scenario)
-            runs = sweep_runs(config, {})
+            sweep = sweep_runs(config, {})
         validate_env(config)
     except ValueError as e:
         p.error(str(e))
-    compiled = Sweep(config, runs)
+    compiled = Sweep(config, sweep)
     medians, executables = compile_times({p: compiled.lower(p) for p in PROGRAMS}, args.rounds)
     cells = run_cells(compiled, executables, config.chunk_iterations)
     harness.run_interleaved(cells, args.repeats, args.min_time, "chunk and evaluation")

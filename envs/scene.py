@@ -157,18 +157,15 @@ def mover_positions(movers: Movers, offset: jnp.ndarray, t: jnp.ndarray) -> jnp.
 
 def static_clearance(scene: Scene, px: jnp.ndarray, py: jnp.ndarray) -> jnp.ndarray:
     """Distance (m) from points ``(px, py)`` (any shape) to the nearest wall or static shape."""
-    d = geometry.sdf_walls(px, py, scene.half)
     # Every slot at once, (..., C) and (..., B), then a min over slots: XLA computes the reduction
-    # once, where the chain of minimums of a loop over slots was copied into each consumer's fusion
-    # (a generalist run's programs then compiled 1.6-1.7x longer and its chunk ran 1.4x slower:
-    # benchmarks/results/compile_levels_generalist*.json).
+    # once, where the chain of minimums of a loop over slots was copied into each fusion reading it.
     qx, qy = jnp.asarray(px)[..., None], jnp.asarray(py)[..., None]
     c, b = scene.circles, scene.boxes
-    for slots in (geometry.sdf_circle(qx, qy, c[..., 0], c[..., 1], c[..., 2]),
-                  geometry.sdf_box(qx, qy, *(b[..., k] for k in range(6)))):
-        if slots.shape[-1]:
-            d = jnp.minimum(d, jnp.min(slots, axis=-1))
-    return d
+    to_circles = geometry.sdf_circle(qx, qy, c[..., 0], c[..., 1], c[..., 2])
+    to_boxes = geometry.sdf_box(qx, qy, *(b[..., k] for k in range(6)))
+    d = jnp.minimum(geometry.sdf_walls(px, py, scene.half),
+                    jnp.min(to_circles, axis=-1, initial=jnp.inf))
+    return jnp.minimum(d, jnp.min(to_boxes, axis=-1, initial=jnp.inf))
 
 
 _static_clearance_jit = jax.jit(static_clearance)
@@ -186,11 +183,13 @@ def _pad_rows(rows: np.ndarray, pad: list[float]) -> np.ndarray:
 
 
 def static_clearance_on_host(scene: Scene, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """``static_clearance`` of host arrays as one compiled call (NumPy result, ``px``'s shape): run
-    op by op it costs seconds when an env is built. The slots (padded as ``build_scene`` pads them)
-    and the points are padded to powers of two, so the many layouts of a pool share a few compiles;
-    padding changes no value (a far slot is never the nearest, each point is computed alone)."""
-    x, y = np.ravel(np.asarray(px, np.float32)), np.ravel(np.asarray(py, np.float32))
+    """``static_clearance`` of host arrays as one compiled call (NumPy, the points' broadcast
+    shape): run op by op it costs seconds when an env is built. The slots (padded as
+    ``build_scene`` pads them) and the points are padded to powers of two, so the many layouts of
+    a pool share a few compiles; padding changes no value (a far slot is never the nearest, each
+    point is computed alone)."""
+    px, py = np.broadcast_arrays(np.asarray(px, np.float32), np.asarray(py, np.float32))
+    x, y = np.ravel(px), np.ravel(py)
     n = _bucket(x.size)
     padded = scene._replace(circles=_pad_rows(scene.circles, [FAR, FAR, 0.0]),
                             boxes=_pad_rows(scene.boxes, [FAR, FAR, 0.0, 0.0, 1.0, 0.0]),
@@ -201,10 +200,8 @@ def static_clearance_on_host(scene: Scene, px: np.ndarray, py: np.ndarray) -> np
 
 
 def mover_clearance(movers: Movers, centres: jnp.ndarray, px, py) -> jnp.ndarray:
-    """Distance (m) from points ``(px, py)`` to the nearest mover surface; ``centres`` is (M, 2).
-    A min over the mover axis, as ``static_clearance``."""
-    if not centres.shape[-2]:
-        return jnp.full(jnp.shape(px), jnp.inf)
+    """Distance (m) from points ``(px, py)`` to the nearest mover surface (inf without movers);
+    ``centres`` is (M, 2). A min over the mover axis, as ``static_clearance``."""
     d = geometry.sdf_circle(jnp.asarray(px)[..., None], jnp.asarray(py)[..., None],
                             centres[..., 0], centres[..., 1], movers.radius)
-    return jnp.min(d, axis=-1)
+    return jnp.min(d, axis=-1, initial=jnp.inf)

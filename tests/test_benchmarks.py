@@ -300,7 +300,7 @@ def test_compile_levels_alternates_the_levels_and_keeps_each_levels_executable()
 
 @pytest.mark.parametrize("bench, argv, needle", [
     (compile_levels, ["--rounds", "0"], "--rounds 0"), (compile_levels, ["--scenario", "z"], "'z'"),
-    (compile_levels, ["--run", "no/such/run"], "--run no/such/run"),
+    (compile_levels, ["--run", "no/such/run"], "no/such/run is not a run folder"),
     (checkpoint_overlap, ["--chunks", "0"], "--chunks 0"),
     (checkpoint_overlap, ["--seeds", "-1"], "--seeds -1")])
 def test_benchmarks_refuse_bad_input_before_compiling(bench, argv, needle, capsys):

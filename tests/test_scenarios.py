@@ -44,9 +44,9 @@ def test_paper_scenarios_have_connected_free_space(name, specs, ref):
 @pytest.mark.parametrize("name, shape", [("c", (1,)), ("c", (7,)), ("f", (1000,)), ("d", (5, 3)),
                                          ("a", (120, 120))])
 def test_host_clearance_is_the_traced_one_whatever_the_padding(name, shape, specs, ref):
-    # the host call pads slots and points to powers of two (13 circles and boxes in (c) -> 16,
-    # 7 points -> 8, a 120 x 120 grid -> 16384): every value stays the traced function's, bit
-    # for bit, and the NumPy reference's to float32 rounding
+    # the host call pads slots and points to powers of two ((c)'s 6 circles and 7 boxes -> 8
+    # each, 7 points -> 8, a 120 x 120 grid -> 16384): every value stays the traced function's,
+    # bit for bit, and the NumPy reference's to float32 rounding
     scene = _scene(specs[name])
     xy = np.random.default_rng(len(shape)).uniform(-3.2, 3.2, (2, *shape)).astype(np.float32)
     host = static_clearance_on_host(scene, xy[0], xy[1])
@@ -54,6 +54,12 @@ def test_host_clearance_is_the_traced_one_whatever_the_padding(name, shape, spec
     traced = jax.jit(static_clearance)(jax.tree_util.tree_map(jnp.asarray, scene), *xy)
     np.testing.assert_array_equal(host, np.asarray(traced))
     np.testing.assert_allclose(host, ref.static_sdf(specs[name], xy[0], xy[1]), atol=1e-5)
+    # points of broadcastable shapes: a row of x against a column of y
+    gx, gy = np.meshgrid(np.linspace(-3.2, 3.2, 3, dtype=np.float32),
+                         np.linspace(-3.1, 3.1, 4, dtype=np.float32))
+    grid = static_clearance_on_host(scene, gx[:1, :], gy[:, :1])
+    assert grid.shape == (4, 3)
+    np.testing.assert_allclose(grid, ref.static_sdf(specs[name], gx, gy), atol=1e-5)
 
 
 def _wall_spec(gap):
