@@ -133,6 +133,14 @@ class TrainConfig:
     crossq: bool = False
     """[O] CrossQ (``lt_sac.sac``): batch renormalisation in the critics, the current and next
     state-action pairs through them as one batch, no target critics (``tau`` unused)."""
+    policy_average: float = 0.0
+    """[O] What acts at evaluation, recording and export: 0, the actor as last updated; in
+    (0, 1), an exponential moving average of its parameters, ``avg <- avg + (1 -
+    policy_average) (actor - avg)`` after every learning iteration, started at the actor after
+    the prefill (0.999: about the last 1000 iterations; weight averaging of a policy, Nikishin et
+    al., "Improving Stability in Deep Reinforcement Learning with Weight Averaging", 2018). The
+    envs act with the actor being trained, and training is unchanged by it (``TrainState.
+    actor_average``; ``lt_sac.trainer.policy_params``)."""
     curriculum: str = "uniform"
     """[O] how training resets pick a layout of the pool: 'uniform', or 'learnability' (p (1 - p)
     from per-layout success counts carried in ``TrainState``, ``lt_sac.curriculum``)."""
@@ -233,7 +241,8 @@ class TrainConfig:
         self._check_recipe()
 
     def _check_recipe(self) -> None:
-        """Validate the learner options (layer_norm, obs_norm, n_step, actor_every, crossq)."""
+        """Validate the learner options (layer_norm, obs_norm, n_step, actor_every, crossq,
+        policy_average, curriculum)."""
         if self.layer_norm not in LAYER_NORMS:
             raise ValueError(f"layer_norm = {self.layer_norm!r} is unknown; allowed: "
                              f"{', '.join(LAYER_NORMS)}")
@@ -254,6 +263,9 @@ class TrainConfig:
             raise ValueError(f"actor_every = {self.actor_every} must divide chunk_iterations * "
                              f"updates_per_iteration = "
                              f"{self.chunk_iterations * self.updates_per_iteration}")
+        if not 0 <= self.policy_average < 1:
+            raise ValueError(f"policy_average = {self.policy_average} must be in [0, 1) (0: the "
+                             f"last actor acts; else the running average's weight on itself)")
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum = {self.curriculum!r} is unknown; allowed: "
                              f"{', '.join(CURRICULA)}")

@@ -36,7 +36,7 @@ from lt_sac.fusion import FUSION_ALGOS
 from lt_sac.nn import LN_EPS
 from lt_sac.normalize import CLIP, VAR_EPS
 from lt_sac.runfolder import CHECKPOINT, load_pretrained, read_config
-from lt_sac.trainer import make_trainer
+from lt_sac.trainer import make_trainer, policy_params
 
 RESIDUAL = "residual"
 ONNX_TOLERANCE = 1e-5
@@ -127,13 +127,13 @@ def _read_checkpoint(path: Path) -> dict[str, np.ndarray]:
         raise ValueError(f"checkpoint {path} is corrupt or unreadable: {e}") from None
 
 
-def _from_checkpoint(arrays: dict, prefix: str, template: Any, run: int, path: Path) -> Any:
-    """The subtree ``prefix`` (e.g. ``.params.actor``) of run ``run``, in ``template``'s
+def _saved_state(arrays: dict, template: Any, run: int, path: Path) -> Any:
+    """The ``TrainState`` of run ``run`` saved in a checkpoint's ``arrays``, in ``template``'s
     structure (which carries the networks' markers: ``lt_sac.nn``)."""
     flat, treedef = jax.tree_util.tree_flatten_with_path(template)
     leaves = []
     for p, x in flat:
-        name = prefix + jax.tree_util.keystr(p)
+        name = jax.tree_util.keystr(p)
         if name not in arrays or arrays[name].shape[1:] != tuple(x.shape):
             raise ValueError(f"checkpoint {path} has no {name} of shape {tuple(x.shape)} per run: "
                              f"it was not written by this run's config")
@@ -164,7 +164,7 @@ def run_policy(run_dir: str | Path, run_index: int = 0) -> RunPolicy:
     checkpoint_meta = json.loads(arrays.pop(META_KEY).tobytes().decode()) if META_KEY in arrays else {}
     trainer = make_trainer(config)
     template = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), config.hyper())
-    actor = _from_checkpoint(arrays, ".params.actor", template.params.actor, run_index, path)
+    actor = policy_params(_saved_state(arrays, template, run_index, path))
     clamp = {k: runs[run_index].get(k, getattr(config, k)) for k in ("w_min", "w_max")}
     hyper = config.hyper()._replace(**{k: jnp.float32(v) for k, v in clamp.items()})
     provenance = {"run_dir": str(run_dir.resolve()), "run": run_index, **runs[run_index],

@@ -154,7 +154,8 @@ def load_pretrained(run_dir: str | Path, run_index: int = 0) -> Pretrained:
     ``LayerNorm`` where its ``layer_norm`` put it, and, when it ran with ``obs_norm``, its
     observation statistics (checkpoint ``.obs_stats.{mean,var,count}``, as saved) as the first
     layer's ``input_norm``, so the frozen source acts on raw observations with its own
-    statistics, unchanged."""
+    statistics, unchanged. The actor is the one the source's evaluation acted with: its running
+    average when it trained with ``policy_average`` (``lt_sac.trainer.policy_params``)."""
     run_dir = Path(run_dir)
     saved = read_config(run_dir)
     if not 0 <= run_index < len(saved.runs):
@@ -194,5 +195,6 @@ def load_pretrained(run_dir: str | Path, run_index: int = 0) -> Pretrained:
         return out
 
     return Pretrained(str(run_dir), config.env_options(), tuple(config.hidden),
-                      layers(".params.actor", config.actor_layer_norm, False),
+                      layers(".actor_average" if config.policy_average else ".params.actor",
+                             config.actor_layer_norm, False),
                       layers(".params.critic", config.critic_layer_norm, True))

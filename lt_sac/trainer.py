@@ -21,7 +21,9 @@ temperature step on every k-th update of a chunk (its position in
 the chunk is not batched under ``vmap``, so ``lax.cond`` stays a branch and the skipped steps cost
 nothing); ``curriculum``: per-layout counts in ``TrainState.scene_counts``, credited after every
 env step (the prefill's included) with the episodes that ended, from which the envs' scene
-distribution is rewritten for the next resets (``lt_sac.curriculum``).
+distribution is rewritten for the next resets (``lt_sac.curriculum``); ``policy_average``: a
+running average of the actor's parameters in ``TrainState.actor_average``, updated after every
+iteration's updates, which evaluation, recording and export act with (``policy_params``).
 
 An env whose states carry ``info["privileged"]`` (``EnvConfig.privileged``) has those features
 stored with every transition (``state``, ``next_state``) and seen by the critics only
@@ -53,6 +55,7 @@ from envs.config import OUTCOMES, SUCCESS
 from lt_sac.config import TrainConfig
 from lt_sac.curriculum import SceneCounts, init_counts, scene_probabilities, update_counts
 from lt_sac.fusion import TRANSFER_ALGOS, Pretrained, check_compatible, transfer_agent
+from lt_sac.nn import with_input_norm
 from lt_sac.normalize import RunningStats, init_stats, update_stats
 from lt_sac.nstep import nstep_sample
 from lt_sac.runfolder import load_pretrained, with_source
@@ -81,13 +84,25 @@ class TrainState(NamedTuple):
     obs_stats: Optional[RunningStats] = None  # running observation statistics (obs_norm); the
     # networks hold copies as their first layer's ``input_norm`` (``sac.with_obs_stats``)
     scene_counts: Optional[SceneCounts] = None  # per-layout counts of the curriculum
+    actor_average: Optional[Any] = None  # running average of params.actor (policy_average)
 
 
 def policy_params(state: TrainState) -> Any:
-    """What the deterministic policy (``Trainer.act``) acts with: the actor's parameters, which
-    carry the observation statistics of an ``obs_norm`` run (their first layer's ``input_norm``)
-    as they were last written. Batched states give batched parameters."""
-    return state.params.actor
+    """What the deterministic policy (``Trainer.act``) acts with: the actor's parameters, or with
+    ``policy_average`` their running average, which carry the observation statistics of an
+    ``obs_norm`` run (their first layer's ``input_norm``) as they were last written (an average's
+    own copy is replaced by them). Batched states give batched parameters."""
+    if state.actor_average is None:
+        return state.params.actor
+    if state.obs_stats is None:
+        return state.actor_average
+    return with_input_norm(state.actor_average, state.obs_stats)
+
+
+def moving_average(average: Any, params: Any, weight: float) -> Any:
+    """``average + (1 - weight) (params - average)`` leaf by leaf: a leaf equal to its average
+    (a frozen one) stays bit for bit what it was."""
+    return jax.tree_util.tree_map(lambda m, x: m + (1.0 - weight) * (x - m), average, params)
 
 
 class Trainer(NamedTuple):
@@ -303,7 +318,8 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
             return env_step(observed(state), action)[0], None
 
         keys = jax.random.split(k_prefill, config.prefill_iterations)
-        return jax.lax.scan(prefill, state, keys)[0]
+        state = jax.lax.scan(prefill, state, keys)[0]
+        return state._replace(actor_average=state.params.actor) if config.policy_average else state
 
     u_per_it, delay = config.updates_per_iteration, config.actor_every
 
@@ -339,7 +355,11 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         (params, opt), diag = jax.lax.scan(update, (state.params, state.opt),
                                            (jax.random.split(k_upd, u_per_it), jnp.arange(u_per_it)))
         stats.update({k: mean(k, v) for k, v in diag.items()})
-        return state._replace(params=params, opt=opt, iteration=state.iteration + 1), stats
+        average = state.actor_average
+        if average is not None:
+            average = moving_average(average, params.actor, config.policy_average)
+        return state._replace(params=params, opt=opt, iteration=state.iteration + 1,
+                              actor_average=average), stats
 
     def chunk(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
         state, stats = jax.lax.scan(lambda s, i: iteration(s, i, hyper), state,

@@ -29,7 +29,10 @@ import pytest
 from deploy_helpers import record_states, run_of, turtlebot_scan, write_run_folder
 from envs.robot import HALF_TRACK, action_to_velocity
 from lt_sac import export
+from lt_sac.checkpoint import save_checkpoint
 from lt_sac.config import make_config
+from lt_sac.nn import with_input_norm
+from lt_sac.runfolder import load_pretrained
 from envs import lidar
 from lt_sac.controller import Controller, PolicyFileError, act, beam_map, clean_ranges, \
     load_policy, parse_policy, velocity, wrap_angle
@@ -193,6 +196,31 @@ def test_runs_of_a_sweep_export_their_own_networks(run_folder, exported):
         np.testing.assert_array_equal(policy.actor.weights[0],
                                       made.state.params.actor[0]["w"][i].astype(np.float64))
     assert not np.array_equal(first.actor.weights[0], second.actor.weights[0])
+
+
+def test_a_run_with_a_policy_average_exports_and_transfers_the_average(tmp_path):
+    """With ``policy_average`` the file and a transfer's source hold the running average (as the
+    run's evaluation acts with it), with the run's last observation statistics, not the trained
+    actor: here an average made unlike the actor (halved weights, stale statistics)."""
+    config = make_config("fast", **TINY, **{**CASES["src-raw"], "policy_average": 0.9})
+    trainer, state = write_run_folder(tmp_path, config)
+    stale = jax.tree_util.tree_map(lambda x: x + 5.0, state.obs_stats)
+    average = [{**layer, "w": 0.5 * layer["w"]} for layer in state.params.actor]
+    average[0] = {**average[0], "input_norm": stale}
+    save_checkpoint(tmp_path / "checkpoint.npz", state._replace(actor_average=average),
+                    {"chunk": 0, "env_steps": 0})
+    policy = export.run_policy(tmp_path, 1)
+    acting = with_input_norm(run_of(average, 1), run_of(state.obs_stats, 1))
+    obs = jax.random.uniform(jax.random.PRNGKey(0), (64, policy.obs_size), minval=-1.5, maxval=1.5)
+    hyper = config.hyper()
+    np.testing.assert_allclose(policy.act(obs), trainer.act(acting, obs, hyper), atol=1e-6)
+    assert not np.allclose(policy.act(obs), trainer.act(run_of(state.params.actor, 1), obs, hyper),
+                           atol=1e-3)
+    weights = parse_policy(policy.arrays).actor.weights
+    np.testing.assert_array_equal(weights[0], np.asarray(average[0]["w"][1], np.float64))
+    source = load_pretrained(tmp_path, 1)
+    np.testing.assert_array_equal(source.actor[1]["w"], average[1]["w"][1])
+    np.testing.assert_array_equal(source.actor[0]["input_norm"].mean, state.obs_stats.mean[1])
 
 
 # ----------------------------------------------------------------------------------- the CLI

@@ -1,7 +1,8 @@
 """The learner options of the recipe (README, "Recipe"): layer normalisation carried by the
-networks' parameters, the delayed actor step under vmap, CrossQ, their validation, the presets, and
-the recipe table's readings and ``--only`` (how a transfer run treats a source trained with
-observation statistics is in test_normalize.py, beside the run it uses)."""
+networks' parameters, the delayed actor step under vmap, CrossQ, their validation, the presets,
+the running average of the policy, and the recipe table's readings and ``--only`` (how a
+transfer run treats a source trained with observation statistics is in test_normalize.py, beside
+the run it uses)."""
 import dataclasses
 import re
 
@@ -19,7 +20,7 @@ from lt_sac.nn import (BRN_EPS, BRN_MOMENTUM, BatchRenorm, LayerNorm, batch_reno
                        mlp_init)
 from lt_sac.runfolder import write_json, write_metrics
 from lt_sac.sac import critic_apply_train, gaussian_agent, sac_init, sac_update
-from lt_sac.trainer import make_trainer
+from lt_sac.trainer import make_trainer, moving_average, policy_params
 from conftest import Bandit, numpy_mlp
 
 SIZES = (5, 16, 16, 3)
@@ -79,6 +80,8 @@ def test_the_config_picks_which_networks_are_normalised(layer_norm, actor, criti
     (dict(n_step=3, num_envs=16, learning_starts=32), "learning_starts >= n_step * num_envs = 48"),
     (dict(actor_every=0), "actor_every = 0 must be an integer >= 1"),
     (dict(actor_every=3, chunk_iterations=500), "actor_every = 3 must divide"),
+    (dict(policy_average=1.0), "policy_average = 1.0 must be in [0, 1)"),
+    (dict(policy_average=-0.5), "policy_average = -0.5 must be in [0, 1)"),
     (dict(algo="residual", pretrained="src", obs_norm=True), "obs_norm applies to sac and l-sac"),
     (dict(algo="residual", pretrained="src", layer_norm="both"), "allowed: none, critic"),
     (dict(algo="ft-sac", pretrained="src", layer_norm="critic"), "allowed: none)"),
@@ -115,6 +118,43 @@ def test_the_actor_steps_on_every_kth_update_under_vmap(per_iteration, every, it
     # The gate's predicate is the update's place in the chunk, not batched over the seeds: under
     # vmap it stays a branch (a batched predicate would become a select running both).
     assert ("cond" in str(jax.make_jaxpr(run)(keys, hyper))) == (every > 1)
+
+
+# ------------------------------------------------------------------- the policy's average
+def test_the_policy_average_follows_the_actor_and_leaves_training_unchanged():
+    """Iteration by iteration (chunks of one), the average is ``m + (1 - w) (actor - m)`` over the
+    actor's iterates from the actor after the prefill (a float64 recurrence on the host), the
+    policy acts with it, and every other leaf of the state is what a run without it reaches."""
+    weight = 0.75
+    fields = dict(hidden=(8,), num_envs=4, batch_size=16, buffer_size=256, learning_starts=16,
+                  chunk_iterations=1, total_steps=16 + 4 * 6)
+    with_average = make_trainer(make_config(policy_average=weight, **fields), Bandit())
+    without = make_trainer(make_config(**fields), Bandit())
+    key, hyper = jax.random.PRNGKey(0), with_average.config.hyper()
+    a, b = (jax.jit(t.init)(key, hyper) for t in (with_average, without))
+    for x, y in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(a.params.actor)):
+        np.testing.assert_array_equal(x, y)  # starts as the actor after the prefill
+    assert b.actor_average is None
+    expected = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), a.params.actor)
+    chunk_a, chunk_b = jax.jit(with_average.chunk), jax.jit(without.chunk)
+    for _ in range(6):
+        (a, _), (b, _) = chunk_a(a, hyper), chunk_b(b, hyper)
+        expected = jax.tree_util.tree_map(lambda m, x: m + (1 - weight) * (np.asarray(x) - m),
+                                          expected, a.params.actor)
+        for got, want in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(expected)):
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(a._replace(actor_average=None))[0],
+                                jax.tree_util.tree_leaves(b)):
+            np.testing.assert_array_equal(x, y, err_msg=jax.tree_util.keystr(path))
+    assert policy_params(a) is a.actor_average and policy_params(b) is b.params.actor
+    gap = jax.tree_util.tree_map(lambda m, x: float(jnp.max(jnp.abs(m - x))), a.actor_average,
+                                 a.params.actor)
+    assert max(jax.tree_util.tree_leaves(gap)) > 1e-4  # the average lags the trained actor
+
+
+def test_a_frozen_leaf_stays_bit_for_bit_in_the_average():
+    x = jax.random.normal(jax.random.PRNGKey(5), (64,)) * 1e3
+    np.testing.assert_array_equal(moving_average({"frozen": x}, {"frozen": x}, 0.999)["frozen"], x)
 
 
 # ------------------------------------------------------------------- the table's readings
