@@ -198,6 +198,7 @@ def test_runs_of_a_sweep_export_their_own_networks(run_folder, exported):
     assert not np.array_equal(first.actor.weights[0], second.actor.weights[0])
 
 
+@pytest.mark.slow  # a compile of its own init: about 12 s
 def test_a_run_with_a_policy_average_exports_and_transfers_the_average(tmp_path):
     """With ``policy_average`` the file and a transfer's source hold the running average (as the
     run's evaluation acts with it), with the run's last observation statistics, not the trained
