@@ -143,8 +143,9 @@ def test_the_policy_average_follows_the_actor_and_leaves_training_unchanged():
                                           expected, a.params.actor)
         for got, want in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(expected)):
             np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
-        for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(a._replace(actor_average=None))[0],
-                                jax.tree_util.tree_leaves(b)):
+        rest = jax.tree_util.tree_flatten_with_path(a._replace(actor_average=None))[0]
+        assert len(rest) == len(jax.tree_util.tree_leaves(b))
+        for (path, x), y in zip(rest, jax.tree_util.tree_leaves(b)):
             np.testing.assert_array_equal(x, y, err_msg=jax.tree_util.keystr(path))
     assert policy_params(a) is a.actor_average and policy_params(b) is b.params.actor
     gap = jax.tree_util.tree_map(lambda m, x: float(jnp.max(jnp.abs(m - x))), a.actor_average,
@@ -153,6 +154,8 @@ def test_the_policy_average_follows_the_actor_and_leaves_training_unchanged():
 
 
 def test_a_frozen_leaf_stays_bit_for_bit_in_the_average():
+    """A frozen leaf (f-sac's first layers) equals its average; ``w m + (1 - w) x`` would move 8
+    of these 64 values by rounding, the difference form none."""
     x = jax.random.normal(jax.random.PRNGKey(5), (64,)) * 1e3
     np.testing.assert_array_equal(moving_average({"frozen": x}, {"frozen": x}, 0.999)["frozen"], x)
 
