@@ -26,7 +26,8 @@ after every chunk:
   inputs of ``envs.config``: no robot has them), with collision -30 (and that on (c) and (a) for
   ``STEPS``), and on top of collision -30: collision -50, 128 x 2 networks, a batch of 512, and
   the actor's running average acting at evaluation (``policy_average``; training is unchanged by
-  it, so this cell trains what collision -30 trains and evaluates another policy).
+  it, so this cell trains what collision -30 trains and evaluates another policy), beside
+  collision -30 measured again (a cell of its own, so that each row has its session).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -39,7 +40,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 61 cells, ~3 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 62 cells, ~3 h on 2 cores, one at a time
     python -m experiments.recipe --only proximity-400k-collision-50   # one variant's cells
 """
 from __future__ import annotations
@@ -142,7 +143,11 @@ VARIANTS = {
                                              "batch 512", RECIPE + (("batch_size", 512),
                                              ("total_steps", LONG_STEPS)),
                                              PATH_PROXIMITY + (("collision_reward", -30.0),)),
-    # what acts at evaluation: the running average of the actor's parameters instead of the last
+    # collision -30 measured again beside the next cell, and what acts at evaluation: the running
+    # average of the actor's parameters instead of the last
+    "proximity-400k-collision-30-again": ("the proximity preset, 400 k steps, collision -30, "
+                                          "measured again", RECIPE + (("total_steps", LONG_STEPS),),
+                                          PATH_PROXIMITY + (("collision_reward", -30.0),)),
     "proximity-400k-collision-30-average": ("the proximity preset, 400 k steps, collision -30, the "
                                             "actor's running average acting (0.999)", RECIPE
                                             + (("policy_average", 0.999),
@@ -155,7 +160,7 @@ VARIANTS = {
 LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers",
                  "proximity-400k-collision-30", "proximity-400k-collision-50",
                  "proximity-400k-collision-30-wide", "proximity-400k-collision-30-batch512",
-                 "proximity-400k-collision-30-average")
+                 "proximity-400k-collision-30-again", "proximity-400k-collision-30-average")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
              "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS},

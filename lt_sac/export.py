@@ -2,8 +2,9 @@
 the NumPy-only ``lt_sac.controller`` (and the ROS node ``lt_sac.ros.controller``) runs without JAX.
 
 The file (format and fields: ``lt_sac.controller``) holds the deterministic policy of run ``I`` of
-the sweep in ``RUN_DIR``, whatever its algorithm: plain SAC / L-SAC / FT-SAC / F-SAC (one actor),
-T-SAC / LT-SAC (FPTM: the frozen source actor of the ``--pretrained`` run, the new actor and the
+the sweep in ``RUN_DIR`` (the actor, or with ``policy_average`` its running average, as the run's
+evaluation acts: ``lt_sac.trainer.policy_params``), whatever its algorithm: plain SAC / L-SAC /
+FT-SAC / F-SAC (one actor), T-SAC / LT-SAC (FPTM: the frozen source actor of the ``--pretrained`` run, the new actor and the
 fusion network w(s) with the run's clamp ``[w_min, w_max]``), zero-shot (the source with w = 1),
 residual (source + residual actor); with everything needed to rebuild the observation from a raw
 scan: observation mode, the policy's beam angles, BIOM regions, scan history (the target's and
@@ -127,18 +128,32 @@ def _read_checkpoint(path: Path) -> dict[str, np.ndarray]:
         raise ValueError(f"checkpoint {path} is corrupt or unreadable: {e}") from None
 
 
-def _saved_state(arrays: dict, template: Any, run: int, path: Path) -> Any:
-    """The ``TrainState`` of run ``run`` saved in a checkpoint's ``arrays``, in ``template``'s
+def _from_checkpoint(arrays: dict, prefix: str, template: Any, run: int, path: Path) -> Any:
+    """The subtree ``prefix`` (e.g. ``.params.actor``) of run ``run``, in ``template``'s
     structure (which carries the networks' markers: ``lt_sac.nn``)."""
     flat, treedef = jax.tree_util.tree_flatten_with_path(template)
     leaves = []
     for p, x in flat:
-        name = jax.tree_util.keystr(p)
+        name = prefix + jax.tree_util.keystr(p)
         if name not in arrays or arrays[name].shape[1:] != tuple(x.shape):
             raise ValueError(f"checkpoint {path} has no {name} of shape {tuple(x.shape)} per run: "
                              f"it was not written by this run's config")
         leaves.append(arrays[name][run])
     return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+def _saved_policy(arrays: dict, template: Any, run: int, path: Path) -> Any:
+    """``policy_params`` of run ``run``'s saved state, reading only the leaves it acts with: the
+    actor, and with ``policy_average`` its average and the observation statistics (``template``:
+    the state's shapes)."""
+    read = lambda name, shape: _from_checkpoint(arrays, name, shape, run, path)
+    state = template._replace(params=template.params._replace(
+        actor=read(".params.actor", template.params.actor)))
+    if state.actor_average is not None:
+        state = state._replace(actor_average=read(".actor_average", state.actor_average))
+        if state.obs_stats is not None:
+            state = state._replace(obs_stats=read(".obs_stats", state.obs_stats))
+    return policy_params(state)
 
 
 class RunPolicy(NamedTuple):
@@ -164,7 +179,7 @@ def run_policy(run_dir: str | Path, run_index: int = 0) -> RunPolicy:
     checkpoint_meta = json.loads(arrays.pop(META_KEY).tobytes().decode()) if META_KEY in arrays else {}
     trainer = make_trainer(config)
     template = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), config.hyper())
-    actor = policy_params(_saved_state(arrays, template, run_index, path))
+    actor = _saved_policy(arrays, template, run_index, path)
     clamp = {k: runs[run_index].get(k, getattr(config, k)) for k in ("w_min", "w_max")}
     hyper = config.hyper()._replace(**{k: jnp.float32(v) for k, v in clamp.items()})
     provenance = {"run_dir": str(run_dir.resolve()), "run": run_index, **runs[run_index],

@@ -14,7 +14,7 @@ before it is acted on (the prefill's included) and written, each time, into the 
 target critics as their first layer's ``input_norm``, so that every network normalises its raw
 input itself: the buffer holds raw observations, each update replays them with the current
 statistics (the target critics' copy follows through the Polyak average, equal up to rounding),
-and the evaluation (``agent.act`` on ``params.actor``) uses the statistics as they were last
+and the evaluation (``agent.act`` on ``policy_params``) uses the statistics as they were last
 written, never updating them; ``n_step`` returns sampled by ``lt_sac.nstep``;
 ``crossq``: CrossQ's critics and targets (``lt_sac.sac``); ``actor_every``: the actor and
 temperature step on every k-th update of a chunk (its position in

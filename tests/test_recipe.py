@@ -122,31 +122,33 @@ def test_the_actor_steps_on_every_kth_update_under_vmap(per_iteration, every, it
 
 # ------------------------------------------------------------------- the policy's average
 def test_the_policy_average_follows_the_actor_and_leaves_training_unchanged():
-    """Iteration by iteration (chunks of one), the average is ``m + (1 - w) (actor - m)`` over the
-    actor's iterates from the actor after the prefill (a float64 recurrence on the host), the
-    policy acts with it, and every other leaf of the state is what a run without it reaches."""
+    """The average after two chunks of three iterations is ``m <- m + (1 - w) (actor - m)`` over
+    the six actors, iteration by iteration, of a run without it (chunks of one; a float64
+    recurrence on the host) from the actor after the prefill; the policy acts with it, and every
+    other leaf of the state is what that run reaches."""
     weight = 0.75
     fields = dict(hidden=(8,), num_envs=4, batch_size=16, buffer_size=256, learning_starts=16,
-                  chunk_iterations=1, total_steps=16 + 4 * 6)
-    with_average = make_trainer(make_config(policy_average=weight, **fields), Bandit())
-    without = make_trainer(make_config(**fields), Bandit())
-    key, hyper = jax.random.PRNGKey(0), with_average.config.hyper()
-    a, b = (jax.jit(t.init)(key, hyper) for t in (with_average, without))
-    for x, y in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(a.params.actor)):
+                  total_steps=16 + 4 * 6)
+    averaged = make_trainer(make_config(policy_average=weight, chunk_iterations=3, **fields), Bandit())
+    plain = make_trainer(make_config(chunk_iterations=1, **fields), Bandit())
+    key, hyper = jax.random.PRNGKey(0), averaged.config.hyper()
+    a, b = (jax.jit(t.init)(key, hyper) for t in (averaged, plain))
+    for x, y in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(b.params.actor)):
         np.testing.assert_array_equal(x, y)  # starts as the actor after the prefill
     assert b.actor_average is None
-    expected = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), a.params.actor)
-    chunk_a, chunk_b = jax.jit(with_average.chunk), jax.jit(without.chunk)
+    expected = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), b.params.actor)
+    chunk = jax.jit(plain.chunk)
     for _ in range(6):
-        (a, _), (b, _) = chunk_a(a, hyper), chunk_b(b, hyper)
+        b, _ = chunk(b, hyper)
         expected = jax.tree_util.tree_map(lambda m, x: m + (1 - weight) * (np.asarray(x) - m),
-                                          expected, a.params.actor)
-        for got, want in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(expected)):
-            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
-        rest = jax.tree_util.tree_flatten_with_path(a._replace(actor_average=None))[0]
-        assert len(rest) == len(jax.tree_util.tree_leaves(b))
-        for (path, x), y in zip(rest, jax.tree_util.tree_leaves(b)):
-            np.testing.assert_array_equal(x, y, err_msg=jax.tree_util.keystr(path))
+                                          expected, b.params.actor)
+    a, _ = jax.jit(averaged.chunk)(jax.jit(averaged.chunk)(a, hyper)[0], hyper)
+    for got, want in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(expected)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    rest = jax.tree_util.tree_flatten_with_path(a._replace(actor_average=None))[0]
+    assert len(rest) == len(jax.tree_util.tree_leaves(b))
+    for (path, x), y in zip(rest, jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(x, y, err_msg=jax.tree_util.keystr(path))
     assert policy_params(a) is a.actor_average and policy_params(b) is b.params.actor
     gap = jax.tree_util.tree_map(lambda m, x: float(jnp.max(jnp.abs(m - x))), a.actor_average,
                                  a.params.actor)

@@ -37,7 +37,9 @@ REPO = Path(__file__).resolve().parents[1]
 # running, so the cost is the compiles.
 TINY = dict(hidden=(16, 16), num_envs=4, batch_size=32, buffer_size=512, learning_starts=64,
             chunk_iterations=25, total_steps=364, eval_trials=4, eval_every=2, seeds=2,
-            record_episodes=0)
+            record_episodes=0, policy_average=0.9)
+"""``policy_average`` on: the running average of the actor rides along in the state, so the
+sweep, sharding and resume comparisons cover it (and the evaluations act with it)."""
 SWEEP = {"lr": [1e-3, 3e-3]}  # with seeds=2: runs (0, 1e-3), (1, 1e-3), (0, 3e-3), (1, 3e-3)
 TIMING_KEYS = {"wall_time", "env_steps_per_s", "updates_per_s"}
 SUMMARY_TIMING_KEYS = {"wall_time", "startup_s", "compile_s"}
