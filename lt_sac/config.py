@@ -137,10 +137,11 @@ class TrainConfig:
     """[O] What acts at evaluation, recording and export: 0, the actor as last updated; in
     (0, 1), an exponential moving average of its parameters, ``avg <- avg + (1 -
     policy_average) (actor - avg)`` after every learning iteration, started at the actor after
-    the prefill (0.999: about the last 1000 iterations; weight averaging of a policy, Nikishin et
-    al., "Improving Stability in Deep Reinforcement Learning with Weight Averaging", 2018). The
-    envs act with the actor being trained, and training is unchanged by it (``TrainState.
-    actor_average``; ``lt_sac.trainer.policy_params``)."""
+    the prefill (0.999: about the last 1000 iterations; related to the uniform weight averaging
+    of Nikishin et al., "Improving Stability in Deep Reinforcement Learning with Weight
+    Averaging", 2018). The envs act with the actor being trained, and training is unchanged by
+    it (``TrainState.actor_average``; ``lt_sac.trainer.policy_params``). On (f) at 0.999: no
+    measurable difference (experiments/README.md, "On top of collision -30")."""
     curriculum: str = "uniform"
     """[O] how training resets pick a layout of the pool: 'uniform', or 'learnability' (p (1 - p)
     from per-layout success counts carried in ``TrainState``, ``lt_sac.curriculum``)."""
