@@ -146,7 +146,7 @@ def _saved_policy(arrays: dict, template: Any, run: int, path: Path) -> Any:
     """``policy_params`` of run ``run``'s saved state, reading only the leaves it acts with: the
     actor, and with ``policy_average`` its average and the observation statistics (``template``:
     the state's shapes)."""
-    read = lambda name, shape: _from_checkpoint(arrays, name, shape, run, path)
+    read = lambda name, like: _from_checkpoint(arrays, name, like, run, path)
     state = template._replace(params=template.params._replace(
         actor=read(".params.actor", template.params.actor)))
     if state.actor_average is not None:

@@ -142,7 +142,9 @@ def test_the_policy_average_follows_the_actor_and_leaves_training_unchanged():
         b, _ = chunk(b, hyper)
         expected = jax.tree_util.tree_map(lambda m, x: m + (1 - weight) * (np.asarray(x) - m),
                                           expected, b.params.actor)
-    a, _ = jax.jit(averaged.chunk)(jax.jit(averaged.chunk)(a, hyper)[0], hyper)
+    chunk_averaged = jax.jit(averaged.chunk)
+    for _ in range(2):
+        a, _ = chunk_averaged(a, hyper)
     for got, want in zip(jax.tree_util.tree_leaves(a.actor_average), jax.tree_util.tree_leaves(expected)):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     rest = jax.tree_util.tree_flatten_with_path(a._replace(actor_average=None))[0]
