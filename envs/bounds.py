@@ -1,7 +1,8 @@
 """Elementwise bounds of a ``NavEnv`` observation: the boxes of its gymnax and Gymnasium faces.
 
 The observation (``envs.observation.assemble``) is ``history`` scan features, the past actions,
-then heading / pi, distance / arena diagonal, v / v_max and w / w_max, and the progress memory:
+then heading / pi, distance / arena diagonal, v / v_max and w / w_max, and the progress and trail
+memories:
 
 - scan features lie in [0, 1]: ranges are clipped to [range_min, range_max] and divided by
   range_max; BIOM's min, mean and median likewise, and its doubled standard deviation of values in
@@ -14,7 +15,7 @@ then heading / pi, distance / arena diagonal, v / v_max and w / w_max, and the p
   acceleration limits step it (both can leave it a little past w_max): then w is unbounded;
 - past actions are in [-1, 1]; the memory's count over its horizon is clipped to [0, 1], and the
   distance above the episode's smallest (which includes the current one) is in [0, 1] of the
-  diagonal as the distance itself is;
+  diagonal as the distance itself is; the trail memory is clipped to [-1, 1];
 - the diagnostic ``oracle_inputs`` after them are left unbounded.
 """
 from __future__ import annotations
@@ -35,11 +36,11 @@ def observation_bounds(nav: NavEnv) -> tuple[np.ndarray, np.ndarray]:
     spec = nav.fidelity_spec
     w = np.inf if spec.on("motor_noise") or spec.on("accel") else 1.0
     actions = 2 * nav.observer.actions
-    memory = 2 * bool(nav.observer.progress)
-    scan = nav.observer.size - TAIL - actions - memory
+    memory, trail = 2 * bool(nav.observer.progress), 2 * bool(nav.observer.trail)
+    scan = nav.observer.size - TAIL - actions - memory - trail
     oracle = np.full(nav.observation_size - nav.observer.size, np.inf)
-    low = np.concatenate([np.zeros(scan), np.full(actions, -1.0),
-                          [-1.0, 0.0, 0.0, -w], np.zeros(memory), -oracle]).astype(np.float32)
-    high = np.concatenate([np.full(scan, 1.0 + ROUNDING), np.ones(actions),
-                           [1.0, 1.0, 1.0, w], np.ones(memory), oracle]).astype(np.float32)
+    low = np.concatenate([np.zeros(scan), np.full(actions, -1.0), [-1.0, 0.0, 0.0, -w],
+                          np.zeros(memory), np.full(trail, -1.0), -oracle]).astype(np.float32)
+    high = np.concatenate([np.full(scan, 1.0 + ROUNDING), np.ones(actions), [1.0, 1.0, 1.0, w],
+                           np.ones(memory), np.ones(trail), oracle]).astype(np.float32)
     return low, high

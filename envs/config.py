@@ -10,7 +10,7 @@ import dataclasses
 import math
 from typing import Optional, Union
 
-from envs import fidelity, observation, privileged, reward, scenarios, worlds
+from envs import fidelity, lidar, observation, privileged, reward, scenarios, worlds
 
 OUTCOMES = ("running", "success", "collision_static", "collision_moving", "timeout", "stagnation")
 """Episode outcome codes, ``info["outcome"]`` indexes this tuple (0 while the episode runs)."""
@@ -38,6 +38,14 @@ class EnvConfig:
     """[O] the horizon H (control steps) of the progress memory in the observation: the steps
     since the distance to the goal last fell below its smallest value so far, over H, and how far
     it is above that value (0 = none, the paper's observation; envs.observation)."""
+    trail_memory: int = 0
+    """[O] the horizon H (control steps) of the trail memory in the observation: where the robot
+    has been, an exponential average of its past positions (weight 1 / H per step), seen from the
+    robot (its frame, over range_max) (0 = none; envs.observation)."""
+    openings: bool = False
+    """[O] per sparse beam, the widest opening of the full scan around it after the sparse ranges
+    (raw only): gaps that fall between the sparse beams (False = the paper's sparse beams;
+    envs.observation)."""
     obs_beams: Optional[int] = None
     """[P] sparse beams the policy sees; None: 41 for raw (a 45-d state, Table 1), 60 for BIOM [O]."""
     reward: str = "plain"
@@ -156,6 +164,7 @@ class EnvConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
         for name in ("lidar_noise", "motor_noise", "latency", "action_history", "progress_memory",
+                     "trail_memory",
                      "range_min", "start_clearance",
                      "mover_clearance", "min_goal_distance", "random_circles", "random_boxes",
                      "random_movers"):
@@ -172,6 +181,9 @@ class EnvConfig:
             raise ValueError(f"fov = {self.fov} must be <= 2 pi")
         if not self.range_min < self.range_max:
             raise ValueError(f"range_min = {self.range_min} must be < range_max = {self.range_max}")
+        if self.openings and not lidar.is_full_circle(self.fov):
+            raise ValueError(f"openings = True needs a full circle (fov = 2 pi), not fov = "
+                             f"{self.fov}")
         if not 1 <= self.sparse_beams <= self.n_beams:
             raise ValueError(f"obs_beams = {self.sparse_beams} must be in [1, n_beams = {self.n_beams}]")
         if self.start_clearance < self.robot_radius:

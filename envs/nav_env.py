@@ -57,6 +57,7 @@ class SimState(NamedTuple):
     stuck: jnp.ndarray  # () int32, consecutive invalid steps (IBRM)
     best_distance: jnp.ndarray  # () m, the smallest distance to the goal of this episode so far
     since_best: jnp.ndarray  # () int32, steps since the distance last fell below best_distance
+    trail: Optional[jnp.ndarray]  # (2,) m, the trail point (trail_memory), else None
     episode_return: jnp.ndarray  # () return so far
     history: jnp.ndarray  # (k, F) scan features, newest first
     episode: jnp.ndarray  # () int32, episodes started in this env
@@ -119,7 +120,10 @@ class NavEnv(Env):
         layout = cfg.regions if cfg.regions != "auto" else ("dynamic" if self.has_movers else "static")
         self.observer = observation.make_observer(cfg.observation, angles[self.sparse], layout,
                                                   cfg.region_edges, cfg.history, cfg.action_history,
-                                                  cfg.progress_memory)
+                                                  cfg.progress_memory, cfg.trail_memory,
+                                                  cfg.openings)
+        self._opening_pairs = observation.opening_pairs(
+            angles, self.sparse, lidar.is_full_circle(cfg.fov)) if cfg.openings else None
         self.reward_params = cfg.reward_params()
         self.fidelity_spec = cfg.fidelity_spec()
         self.diagonal = float(2 * np.sqrt(2) * self.scenes.half[0])
@@ -219,8 +223,11 @@ class NavEnv(Env):
                              [2, 3, 1, 5, 4], 0).astype(jnp.int32)
 
         best, since_best = observation.next_best(sim.best_distance, sim.since_best, distance)
+        trail = observation.next_trail(sim.trail, pose[:2], cfg.trail_memory) \
+            if cfg.trail_memory else None
         stepped = sim._replace(pose=pose, vel=vel, pending=pending, step=step, distance=distance,
                                stuck=stuck_count, best_distance=best, since_best=since_best,
+                               trail=trail,
                                episode_return=sim.episode_return + rew, key=key)
         if auto_reset:
             fresh, fresh_centres = self._new_episode(k_episode, key, sim.episode + 1, sim.scene_cdf)
@@ -359,6 +366,7 @@ class NavEnv(Env):
             step=jnp.zeros((), jnp.int32),
             distance=distance, stuck=jnp.zeros((), jnp.int32), best_distance=distance,
             since_best=jnp.zeros((), jnp.int32),
+            trail=start[:2] if cfg.trail_memory else None,
             episode_return=jnp.zeros(()), history=jnp.zeros((k_hist, self.observer.scan_size)),
             episode=jnp.asarray(episode, jnp.int32), key=sim_key)
         return sim, centres
@@ -367,10 +375,18 @@ class NavEnv(Env):
         """Cast the sparse scan at ``sim``'s pose and build the observation; ``fresh`` episodes fill
         their whole scan history with this scan."""
         cfg = self.config
-        scan = lidar.cast_rays(self.scene(sim), centres, sim.pose, *self._sparse_dirs, cfg.range_min,
-                               cfg.range_max)
-        feat = observation.scan_features(self.observer, self._noisy(noise_key, scan, sim.fidelity),
-                                         cfg.range_max)
+        if cfg.openings:  # the full scan, its sparse beams and their openings
+            full = self._noisy(noise_key, lidar.cast_rays(
+                self.scene(sim), centres, sim.pose, *self._full_dirs, cfg.range_min,
+                cfg.range_max), sim.fidelity)
+            feat = observation.scan_features(self.observer, full[self.sparse], cfg.range_max,
+                                             observation.opening_ranges(full, self._opening_pairs))
+        else:
+            scan = lidar.cast_rays(self.scene(sim), centres, sim.pose, *self._sparse_dirs,
+                                   cfg.range_min, cfg.range_max)
+            feat = observation.scan_features(self.observer,
+                                             self._noisy(noise_key, scan, sim.fidelity),
+                                             cfg.range_max)
         shifted = jnp.concatenate([feat[None], sim.history[:-1]], axis=0)
         history = jnp.where(fresh, jnp.broadcast_to(feat, sim.history.shape), shifted)
         heading = _wrap_angle(jnp.arctan2(sim.goal[1] - sim.pose[1], sim.goal[0] - sim.pose[0])
@@ -379,8 +395,10 @@ class NavEnv(Env):
         progress = observation.progress_memory(
             sim.since_best, sim.distance, sim.best_distance, cfg.progress_memory,
             self.diagonal) if cfg.progress_memory else None
+        trail = observation.trail_memory(sim.trail, sim.pose, cfg.range_max) \
+            if cfg.trail_memory else None
         obs = observation.assemble(history, heading, sim.distance, sim.vel, self.diagonal,
-                                   cfg.v_max, cfg.w_max, actions, progress)
+                                   cfg.v_max, cfg.w_max, actions, progress, trail)
         if cfg.oracle_inputs:
             obs = jnp.concatenate([obs, self._privileged(sim, cfg.oracle_inputs)])
         return sim._replace(history=history), obs

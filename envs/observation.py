@@ -1,10 +1,16 @@
 """Observations: the raw sparse scan (plain SAC) and BIOM region statistics (L-SAC), paper Sec. 3.2.
 
 An observation is ``[scan features x history, actions x action_history, heading, distance, v,
-w, progress memory]``, every entry in about [-1, 1]:
+w, progress memory, trail memory]``, every entry in about [-1, 1]:
 
 - ``raw``: the sparse beams' ranges divided by the maximum range (41 beams by default: 45 values
   with the four below, as Table 1).
+- ``openings`` (raw only) appends to each scan's features, per sparse beam, the widest opening
+  of the full scan around it, over ``range_max``: the longest range that two neighbouring beams
+  of the full scan (360 on the LDS-01) both reach, over the neighbouring pairs with a beam in the
+  sparse beam's sector (the full scan's beams nearer to it than to any other sparse beam). A gap
+  in a wall that falls between two sparse beams (8.8 degrees apart at 41 beams: a 0.45 m gap 3 m
+  away spans 8.6) shows there; one dropped beam (read as ``range_max``) does not open a pair.
 - ``biom``: the sparse beams (60 by default, 6 degrees apart) split into angular regions and, per
   region, min, mean, standard deviation and median of the ranges (Eq. 12), each divided by the
   maximum range (the standard deviation, at most half of it, times 2). ``static`` regions are finer
@@ -24,6 +30,11 @@ w, progress memory]``, every entry in about [-1, 1]:
   steps since the distance to the goal last fell below its smallest value so far, over H (clipped
   to 1), and how far it now is above that smallest value, over the arena diagonal (H = 0: none).
   Both come from odometry and the goal alone, so a robot rebuilds them (``lt_sac.controller``).
+- ``trail = H`` appends two entries last, a memory of where the robot has been (along a wall
+  with its gap out of sight, which side has it searched?): the trail point, an exponential
+  average of the robot's positions since the episode began (the start, then ``p <- p + (x - p) /
+  H`` after every step), as a vector from the robot in its own frame (forward, left) over
+  ``range_max``, clipped to [-1, 1] (H = 0: none). Odometry alone rebuilds it.
 """
 from __future__ import annotations
 
@@ -37,6 +48,9 @@ STATIC_REGIONS = ((-90, -54), (-54, -30), (-30, -12), (-12, 12), (12, 30), (30, 
                   (90, 270))
 DYNAMIC_REGIONS = tuple((-22.5 + 45 * k, 22.5 + 45 * k) for k in range(8))
 DEFAULT_BEAMS = {"raw": 41, "biom": 60}
+TIE = 1e-4
+"""rad: a full-scan beam this much nearer to one sparse beam than to another is as near to both
+(a tie of the simulator's exact grid survives a LaserScan's float32 angle increment)."""
 MODES = ("raw", "biom")
 
 
@@ -49,10 +63,13 @@ class Observer(NamedTuple):
     history: int
     actions: int = 0  # past actions in the observation (action_history)
     progress: int = 0  # the progress memory's horizon, control steps (0: no memory)
+    trail: int = 0  # the trail memory's horizon, control steps (0: no memory)
+    openings: bool = False  # raw: each scan's features end with its beams' openings
 
     @property
     def size(self) -> int:
-        return self.scan_size * self.history + 2 * self.actions + 4 + 2 * bool(self.progress)
+        return (self.scan_size * self.history + 2 * self.actions + 4 + 2 * bool(self.progress)
+                + 2 * bool(self.trail))
 
 
 def region_members(angles: np.ndarray, regions: Sequence[tuple[float, float]]) -> tuple[np.ndarray, ...]:
@@ -80,9 +97,11 @@ def region_members(angles: np.ndarray, regions: Sequence[tuple[float, float]]) -
 
 def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
                   regions: Sequence[tuple[float, float]] | None = None, history: int = 1,
-                  actions: int = 0, progress: int = 0) -> Observer:
-    """An ``Observer`` for the sparse beams at ``angles`` (rad) with ``actions`` past actions and
-    a progress memory of horizon ``progress`` steps (0: none)."""
+                  actions: int = 0, progress: int = 0, trail: int = 0,
+                  openings: bool = False) -> Observer:
+    """An ``Observer`` for the sparse beams at ``angles`` (rad) with ``actions`` past actions, a
+    progress memory of horizon ``progress`` steps and a trail memory of horizon ``trail`` steps
+    (0: none), and with ``openings`` (raw only) the beams' openings after their ranges."""
     if mode not in MODES:
         raise ValueError(f"observation {mode!r} is unknown; allowed: {', '.join(MODES)}")
     if history < 1:
@@ -91,14 +110,20 @@ def make_observer(mode: str, angles: np.ndarray, layout: str = "static",
         raise ValueError(f"action_history {actions} must be >= 0")
     if progress < 0:
         raise ValueError(f"progress_memory {progress} must be >= 0")
+    if trail < 0:
+        raise ValueError(f"trail_memory {trail} must be >= 0")
     if mode == "raw":
-        return Observer("raw", (), len(angles), history, actions, progress)
+        return Observer("raw", (), len(angles) * (1 + bool(openings)), history, actions, progress,
+                        trail, bool(openings))
+    if openings:
+        raise ValueError("openings = True needs observation = 'raw' (BIOM's regions summarise "
+                         "their beams already)")
     if regions is None:
         if layout not in ("static", "dynamic"):
             raise ValueError(f"region layout {layout!r} is unknown; allowed: static, dynamic")
         regions = STATIC_REGIONS if layout == "static" else DYNAMIC_REGIONS
     members = region_members(angles, regions)
-    return Observer("biom", members, 4 * len(members), history, actions, progress)
+    return Observer("biom", members, 4 * len(members), history, actions, progress, trail)
 
 
 def bitonic_sort(values: jnp.ndarray, axis: int = -1) -> jnp.ndarray:
@@ -191,10 +216,38 @@ def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp
     return statistics(ranges)
 
 
-def scan_features(observer: Observer, ranges: jnp.ndarray, range_max: float) -> jnp.ndarray:
-    """(scan_size,) normalised features of one sparse scan ``ranges`` (m)."""
+def opening_pairs(angles: np.ndarray, sparse: np.ndarray, full_circle: bool) -> np.ndarray:
+    """(S, P) indices of the neighbouring pairs (pair ``j``: beams ``j`` and ``j + 1``, the last
+    and the first for a full circle) of the full scan's beams at ``angles`` (N,) rad with a beam
+    in each sparse beam's sector (``sparse`` (S,) indices into them), padded by repeating a
+    pair. A beam as near to two sparse beams as to either (within ``TIE``) is in both sectors."""
+    n = len(angles)
+    gap = angles[:, None] - angles[np.asarray(sparse)][None, :]
+    if full_circle:
+        gap = np.mod(gap + np.pi, 2 * np.pi) - np.pi
+    gap = np.abs(gap)
+    member = gap <= gap.min(axis=1, keepdims=True) + TIE  # (N, S)
+    pairs = np.arange(n if full_circle else n - 1)
+    in_sector = member[pairs] | member[(pairs + 1) % n]  # (pairs, S)
+    lists = [pairs[in_sector[:, k]] for k in range(len(sparse))]
+    width = max(len(x) for x in lists)
+    return np.stack([np.concatenate([x, np.full(width - len(x), x[0])]) for x in lists])
+
+
+def opening_ranges(ranges: jnp.ndarray, pairs: np.ndarray) -> jnp.ndarray:
+    """(S,) the widest opening (m) of each sparse beam's sector of the full scan ``ranges`` (N,)
+    m: the largest of ``min(r_j, r_(j+1))`` over its ``pairs`` (``opening_pairs``)."""
+    pair_min = jnp.minimum(ranges, jnp.roll(ranges, -1))
+    return jnp.max(pair_min[pairs], axis=-1)
+
+
+def scan_features(observer: Observer, ranges: jnp.ndarray, range_max: float,
+                  openings: jnp.ndarray | None = None) -> jnp.ndarray:
+    """(scan_size,) normalised features of one sparse scan ``ranges`` (m), followed by its beams'
+    ``openings`` (m; ``opening_ranges``) where the observer has them."""
     if observer.mode == "raw":
-        return ranges / range_max
+        return ranges / range_max if openings is None else \
+            jnp.concatenate([ranges, openings]) / range_max
     stats = region_statistics(ranges, observer.regions) / range_max
     return (stats * jnp.array([1.0, 1.0, 2.0, 1.0])).reshape(-1)
 
@@ -214,13 +267,27 @@ def next_best(best: jnp.ndarray, since_best: jnp.ndarray,
     return jnp.where(closer, distance, best), jnp.where(closer, 0, since_best + 1)
 
 
+def next_trail(trail: jnp.ndarray, xy: jnp.ndarray, horizon: int) -> jnp.ndarray:
+    """The trail point (2,) m after a step to the position ``xy`` (2,) m: ``trail + (xy - trail)
+    / horizon``."""
+    return trail + (xy - trail) / horizon
+
+
+def trail_memory(trail: jnp.ndarray, pose: jnp.ndarray, range_max: float) -> jnp.ndarray:
+    """(2,) the trail memory's entries: the trail point (2,) m seen from ``pose`` (x, y, yaw),
+    (forward, left) over ``range_max``, clipped to [-1, 1]."""
+    dx, dy = trail[0] - pose[0], trail[1] - pose[1]
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    return jnp.clip(jnp.stack([c * dx + s * dy, c * dy - s * dx]) / range_max, -1.0, 1.0)
+
+
 def assemble(history: jnp.ndarray, heading: jnp.ndarray, distance: jnp.ndarray,
              vel: jnp.ndarray, diagonal: float, v_max: float, w_max: float,
-             actions: jnp.ndarray | None = None,
-             progress: jnp.ndarray | None = None) -> jnp.ndarray:
+             actions: jnp.ndarray | None = None, progress: jnp.ndarray | None = None,
+             trail: jnp.ndarray | None = None) -> jnp.ndarray:
     """The observation from the scan-feature ``history`` (k, F), the past ``actions`` (m, 2)
-    (None: none), heading (rad), distance (m), the executed (v, w) and the ``progress`` memory's
-    (2,) entries (None: none)."""
+    (None: none), heading (rad), distance (m), the executed (v, w), and the ``progress`` and
+    ``trail`` memories' (2,) entries (None: none)."""
     tail = jnp.stack([heading / jnp.pi, distance / diagonal, vel[0] / v_max, vel[1] / w_max])
     parts = [history.reshape(-1)] + ([actions.reshape(-1)] if actions is not None else []) + [tail]
-    return jnp.concatenate(parts + ([progress] if progress is not None else []))
+    return jnp.concatenate(parts + [m for m in (progress, trail) if m is not None])

@@ -98,7 +98,13 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
   to a new low, and how far it is above that low; the source sees none of it) for the walls'
   timeouts, on the 0.5 m clones at weight 1.0 and 0.5 and on the 500 k clone (source and
   student within the 10 minutes?), with seeds 5-9 as replicates, and on the 500 k clone with a
-  horizon of twice ``PROGRESS``.
+  horizon of twice ``PROGRESS``;
+- on the 500 k clone with the progress memory, for the walls' timeouts (searches along a wall
+  that turn back before its gap, seen in the held-out walls layouts' trajectories): a memory of
+  where the robot has been (``trail_memory``, ``TRAIL`` steps: the average of its past
+  positions, seen from the robot), and each sparse beam's widest opening in the full 360-beam
+  scan (``openings``: gaps that fall between the sparse beams), each with seeds 5-9 as a
+  replicate.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -160,6 +166,10 @@ LONG_WIDE = (("total_steps", 450_000), ("lr_end", 0.1), ("hidden", (128, 128)))
 PROGRESS = 50
 """The progress memory's horizon (``progress_memory``, ``envs.observation``): 50 control steps,
 10 s at dt = 0.2 s, a tenth of an episode's limit."""
+
+TRAIL = 50
+"""The trail memory's horizon (``trail_memory``, ``envs.observation``): 50 control steps, so that
+driving straight at full speed the trail point lags 2.2 m behind the robot."""
 
 LEANER_LOOP = (("checkpoint_every", 10), ("eval_every", 10))
 """A checkpoint and an evaluation every 10 chunks instead of every 1 and 2: what they cost the
@@ -456,6 +466,19 @@ def cells(quick: bool = False) -> list[Cell]:
         for c, steps in ((near, PROGRESS), (half, PROGRESS), (near_500k, PROGRESS),
                          (near_500k, 2 * PROGRESS))]
     grid += remembering + [seeds_5_9(remembering[0]), seeds_5_9(remembering[2])]
+    # where the robot has been, beside the progress memory (the walls' timeouts are searches
+    # along a wall that turn back before its gap): the 500 k clone and its replicate
+    trailing = dataclasses.replace(
+        remembering[2], name=f"{remembering[2].name}-trail-{TRAIL}",
+        env=replaced(remembering[2].env, (("trail_memory", TRAIL),)),
+        label=f"{remembering[2].label}, a trail memory of {TRAIL} steps")
+    grid += [trailing, seeds_5_9(trailing)]
+    # the widest opening of the full scan around each beam (the gaps between the sparse beams)
+    opening = dataclasses.replace(
+        remembering[2], name=f"{remembering[2].name}-openings",
+        env=replaced(remembering[2].env, (("openings", True),)),
+        label=f"{remembering[2].label}, the scan's openings")
+    grid += [opening, seeds_5_9(opening)]
     return [grid[5]] if quick else grid
 
 

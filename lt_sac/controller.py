@@ -24,7 +24,11 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
   horizon H in control steps; absent or 0: no memory), ``source_history`` (how many scans
   the source actor sees: ``view(s)`` keeps the newest ``source_history`` scans' features and
   everything after the scans), ``source_progress`` (whether the source sees the memory; absent:
-  false, and ``view(s)`` drops its two entries), ``regions`` (BIOM: indices
+  false, and ``view(s)`` drops its two entries), ``trail`` (the trail memory's horizon H;
+  absent or 0: none), ``source_trail`` (whether the source sees it; absent: false),
+  ``openings`` (raw: each scan's features end with its beams' openings; absent: false),
+  ``source_openings`` (whether the source sees them; absent: false, and ``view(s)`` keeps each
+  scan's ranges only), ``regions`` (BIOM: indices
   into the policy's beams per region; ``region_edges`` in degrees, for readers), ``range_min``,
   ``range_max`` (m), ``diagonal`` (m, the distance scale), ``v_max``, ``w_max`` (the velocity
   scales).
@@ -35,12 +39,18 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
   (where the policy came from; not read here).
 
 The observation (``envs.observation``) is ``[scan features x history, actions x m, heading / pi,
-distance / diagonal, v / v_max, w / w_max, progress memory]``, the ``m`` past actions this
-controller commanded (in [-1, 1], newest first; the stop action (-1, 0) before the first, as at an
-episode's start); the memory (with ``progress`` H > 0) is ``min(n / H, 1)`` and ``(distance -
-best) / diagonal``, where ``best`` is the smallest distance to the goal since the goal was set and
-``n`` the scans since the distance last fell below it (0 at the first scan).
-Scan features: ``raw``, the ranges at the policy's beams over ``range_max``; ``biom``, per region
+distance / diagonal, v / v_max, w / w_max, progress memory, trail memory]``, the ``m`` past
+actions this controller commanded (in [-1, 1], newest first; the stop action (-1, 0) before the
+first, as at an episode's start); the progress memory (with ``progress`` H > 0) is ``min(n / H,
+1)`` and ``(distance - best) / diagonal``, where ``best`` is the smallest distance to the goal
+since the goal was set and ``n`` the scans since the distance last fell below it (0 at the first
+scan); the trail memory (with ``trail`` H > 0) is the trail point ``p`` (the pose at the first
+scan, then ``p <- p + (x - p) / H`` at every scan) in the robot's frame (forward, left) over
+``range_max``, clipped to [-1, 1].
+Scan features: ``raw``, the ranges at the policy's beams over ``range_max``, then with
+``openings`` each beam's widest opening over ``range_max`` (the largest ``min`` of two
+neighbouring scan beams' cleaned ranges over the pairs with a beam in its sector, the scan beams
+nearest to it in angle; ``envs.observation``); ``biom``, per region
 min, mean, 2 x population standard deviation and median of those ranges over ``range_max``. heading = angle to the goal minus yaw, wrapped to
 [-pi, pi); (v, w) the velocity the robot drove over the last period (odometry's twist).
 
@@ -70,6 +80,9 @@ META = "meta"
 COMBINES = ("plain", "fusion", "residual")
 MODES = ("raw", "biom")
 BURGER_V_MAX, BURGER_W_MAX = 0.22, 2.84
+TIE = 1e-4
+"""rad: angles closer than this are equal when a scan beam is put in a sector (``opening_map``;
+``envs.observation.TIE``)."""
 STOP = np.array([-1.0, 0.0])
 """The action of v = 0, w = 0: what the past actions read before an episode's first command."""
 """The TurtleBot3 Burger's limits (m/s, rad/s), which every command is clamped to by default."""
@@ -106,10 +119,15 @@ class Policy(NamedTuple):
     regions: tuple  # BIOM: per region, indices into the P beams
 
     @property
+    def openings(self) -> bool:
+        """Whether each scan's features end with its beams' openings (raw only)."""
+        return bool(self.meta["observation"].get("openings", False))
+
+    @property
     def scan_size(self) -> int:
         """Features per scan."""
         raw = self.meta["observation"]["mode"] == "raw"
-        return len(self.beam_angles) if raw else 4 * len(self.regions)
+        return len(self.beam_angles) * (1 + self.openings) if raw else 4 * len(self.regions)
 
     @property
     def actions(self) -> int:
@@ -121,13 +139,22 @@ class Policy(NamedTuple):
         """The progress memory's horizon H (control steps; 0: no memory)."""
         return int(self.meta["observation"].get("progress", 0))
 
-    def view_size(self, history: int, memory: bool) -> int:
-        """Values of an observation of ``history`` scans, with the memory's or without."""
-        return self.scan_size * history + 2 * self.actions + 4 + 2 * memory
+    @property
+    def trail(self) -> int:
+        """The trail memory's horizon H (control steps; 0: no memory)."""
+        return int(self.meta["observation"].get("trail", 0))
 
     @property
     def obs_size(self) -> int:
-        return self.view_size(self.meta["observation"]["history"], self.progress > 0)
+        return (self.scan_size * self.meta["observation"]["history"] + 2 * self.actions + 4
+                + 2 * len(self.memories()))
+
+    def memories(self, source: bool = False) -> list[str]:
+        """The memories the policy's observation holds, in order (``progress``, ``trail``);
+        ``source``: only those its source actor sees."""
+        obs = self.meta["observation"]
+        return [m for m in ("progress", "trail")
+                if getattr(self, m) > 0 and (not source or obs.get(f"source_{m}"))]
 
 
 class Command(NamedTuple):
@@ -213,13 +240,14 @@ def _check(policy: Policy) -> None:
     for r in policy.regions:
         if r.ndim != 1 or len(r) == 0 or r.min() < 0 or r.max() >= beams:
             raise ValueError(f"region {r.tolist()} must hold indices into the {beams} beams")
-    if policy.progress < 0 or (obs.get("source_progress") and not policy.progress):
-        raise ValueError(f"progress {policy.progress} with source_progress "
-                         f"{obs.get('source_progress')}: a horizon >= 0, and a source sees a "
-                         f"memory only where the policy has one")
+    for memory in ("progress", "trail"):
+        horizon = getattr(policy, memory)
+        if horizon < 0 or (obs.get(f"source_{memory}") and not horizon):
+            raise ValueError(f"{memory} {horizon} with source_{memory} "
+                             f"{obs.get(f'source_{memory}')}: a horizon >= 0, and a source sees a "
+                             f"memory only where the policy has one")
     expected = {"actor": (policy.obs_size, 4), "fusion": (policy.obs_size, 2),
-                "source": (policy.view_size(obs["source_history"],
-                                            bool(obs.get("source_progress"))), 4)}
+                "source": (len(source_index(policy)), 4)}
     for name, sizes in expected.items():
         net = getattr(policy, name)
         if net is not None and net.sizes != sizes:
@@ -268,6 +296,22 @@ def deterministic_action(net: Network, x: np.ndarray, constants: dict) -> np.nda
     return np.tanh(out[..., : out.shape[-1] // 2])
 
 
+def source_index(policy: Policy) -> np.ndarray:
+    """The indices of the observation entries its source actor sees, ``view(s)``: the newest
+    ``source_history`` scans' features (each scan's ranges without their openings where the
+    source has none), everything after the scans up to the memories, and the two entries of each
+    memory the source sees."""
+    spec = policy.meta["observation"]
+    size, scans = policy.scan_size, policy.scan_size * spec["history"]
+    seen = size // 2 if policy.openings and not spec.get("source_openings") else size
+    memories = policy.memories()
+    end = policy.obs_size - 2 * len(memories)  # the memories' entries, two each, in order
+    return np.concatenate([k * size + np.arange(seen) for k in range(spec["source_history"])]
+                          + [np.arange(scans, end)]
+                          + [end + 2 * memories.index(m) + np.arange(2)
+                             for m in policy.memories(source=True)])
+
+
 def act(policy: Policy, obs: np.ndarray) -> np.ndarray:
     """The deterministic action (..., 2) in [-1, 1] of ``policy`` for observations (..., obs_size)."""
     meta, constants = policy.meta, policy.meta["constants"]
@@ -275,11 +319,7 @@ def act(policy: Policy, obs: np.ndarray) -> np.ndarray:
     combine = meta["policy"]["combine"]
     if combine == "plain":
         return a_own
-    spec = meta["observation"]
-    keep, scans = policy.scan_size * spec["source_history"], policy.scan_size * spec["history"]
-    end = policy.obs_size - (2 if policy.progress and not spec.get("source_progress") else 0)
-    view = np.concatenate([obs[..., :keep], obs[..., scans:end]], axis=-1)
-    a_source = deterministic_action(policy.source, view, constants)
+    a_source = deterministic_action(policy.source, obs[..., source_index(policy)], constants)
     if combine == "residual":
         return np.clip(a_source + a_own, -1.0, 1.0)
     fixed = meta["policy"].get("fixed_weight")
@@ -330,11 +370,39 @@ def clean_ranges(ranges: np.ndarray, range_min: float, range_max: float) -> np.n
     return np.clip(out, range_min, range_max)
 
 
-def scan_features(policy: Policy, ranges: np.ndarray) -> np.ndarray:
-    """(scan_size,) features of the ranges (P,) (m, cleaned) at the policy's beams."""
+def opening_map(angles: np.ndarray, count: int, angle_min: float,
+                angle_increment: float) -> tuple[np.ndarray, np.ndarray]:
+    """The neighbouring beam pairs (Q, 2) of a scan of ``count`` beams at ``angle_min + i *
+    angle_increment`` (the last and the first too when it spans a full circle), and which of the
+    policy's beam ``angles`` (P,) sectors each pair has a beam in (Q, P) bool; a scan beam is in
+    the sector of the policy beams nearest to it in angle (mod 2 pi), all of them on a tie (within
+    ``TIE`` rad, as the simulator)."""
+    scan = angle_min + np.arange(count) * float(angle_increment)
+    gap = np.abs(wrap_angle(scan[:, None] - np.asarray(angles, np.float64)[None, :]))
+    member = gap <= gap.min(axis=1, keepdims=True) + TIE
+    full = count * abs(angle_increment) >= 2 * math.pi - 0.5 * abs(angle_increment)
+    first = np.arange(count if full and count > 1 else count - 1)
+    pairs = np.stack([first, (first + 1) % count], axis=1)
+    return pairs, member[pairs[:, 0]] | member[pairs[:, 1]]
+
+
+def opening_ranges(ranges: np.ndarray, pairs: np.ndarray, in_sector: np.ndarray,
+                   range_max: float) -> np.ndarray:
+    """(P,) the widest opening (m) of each policy beam's sector of a scan's cleaned ``ranges``
+    (N,): the largest ``min`` of a pair's two ranges over its pairs (``opening_map``);
+    ``range_max`` (no return) for a sector without a pair."""
+    pair_min = np.minimum(ranges[pairs[:, 0]], ranges[pairs[:, 1]])
+    widest = np.where(in_sector, pair_min[:, None], -np.inf).max(axis=0, initial=-np.inf)
+    return np.where(np.isfinite(widest), widest, range_max)
+
+
+def scan_features(policy: Policy, ranges: np.ndarray,
+                  openings: Optional[np.ndarray] = None) -> np.ndarray:
+    """(scan_size,) features of the ranges (P,) (m, cleaned) at the policy's beams, followed by
+    their ``openings`` (P,) m (``opening_ranges``) where the policy has them."""
     obs = policy.meta["observation"]
     if obs["mode"] == "raw":
-        return ranges / obs["range_max"]
+        return (ranges if openings is None else np.concatenate([ranges, openings])) / obs["range_max"]
     stats = np.array([[r.min(), r.mean(), r.std(), np.median(r)]
                       for r in (ranges[idx] for idx in policy.regions)])
     return (stats / obs["range_max"] * np.array([1.0, 1.0, 2.0, 1.0])).reshape(-1)
@@ -342,11 +410,13 @@ def scan_features(policy: Policy, ranges: np.ndarray) -> np.ndarray:
 
 def observation(policy: Policy, history: np.ndarray, pose: np.ndarray, vel: np.ndarray,
                 goal: np.ndarray, actions: Optional[np.ndarray] = None,
-                progress: Optional[tuple[int, float]] = None) -> np.ndarray:
+                progress: Optional[tuple[int, float]] = None,
+                trail: Optional[np.ndarray] = None) -> np.ndarray:
     """The observation from scan-feature ``history`` (history, scan_size), newest first, the past
     ``actions`` (m, 2), newest first (None: none), pose (x m, y m, yaw rad), the driven (v m/s,
-    w rad/s) and the goal (x, y) m, all in one frame, and ``progress`` (the scans since the
-    distance last fell below its smallest value, that value in m; None: no memory)."""
+    w rad/s) and the goal (x, y) m, all in one frame, ``progress`` (the scans since the
+    distance last fell below its smallest value, that value in m; None: no memory) and the
+    ``trail`` point (x, y) m in that frame (None: no memory)."""
     obs = policy.meta["observation"]
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
     heading, distance = wrap_angle(math.atan2(dy, dx) - pose[2]), math.hypot(dx, dy)
@@ -355,6 +425,11 @@ def observation(policy: Policy, history: np.ndarray, pose: np.ndarray, vel: np.n
     if progress is not None:
         since, best = progress
         tail += [min(since / policy.progress, 1.0), (distance - best) / obs["diagonal"]]
+    if trail is not None:
+        tx, ty = trail[0] - pose[0], trail[1] - pose[1]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        tail += list(np.clip(np.array([c * tx + s * ty, c * ty - s * tx]) / obs["range_max"],
+                             -1.0, 1.0))
     past = [] if actions is None else [np.asarray(actions, np.float64).reshape(-1)]
     return np.concatenate([np.asarray(history, np.float64).reshape(-1), *past, tail])
 
@@ -368,7 +443,8 @@ def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
 class Controller:
     """The policy in a control loop: ``step`` per scan returns a ``Command``. It keeps the scan
     history (filled with the first scan after ``reset``, as the simulator fills it at an
-    episode's start) and the progress memory's count and smallest distance, and refuses, with a
+    episode's start), the progress memory's count and smallest distance and the trail point,
+    and refuses, with a
     zero command and a reason, a scan without any valid return (every range inf, NaN or 0: a
     sensor fault, or nothing within range_max), a non-finite pose or velocity, no goal, and a
     reached goal; each refusal restarts the history, the past actions of the observation (which
@@ -381,17 +457,21 @@ class Controller:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the scan history, the past actions and the progress memory (a new goal: a new
+        """Forget the scan history, the past actions and the memories (a new goal: a new
         episode)."""
         self.history: Optional[np.ndarray] = None
         self.actions = np.tile(STOP, (self.policy.actions, 1))
         self.since_best, self.best_distance = 0, math.inf
+        self.trail: Optional[np.ndarray] = None
 
     def beams(self, count: int, angle_min: float, angle_increment: float):
-        """``beam_map`` of the policy's beams for this scan layout (cached per layout)."""
+        """``beam_map`` of the policy's beams for this scan layout, and its ``opening_map`` where
+        the policy has openings (else None) (cached per layout)."""
         layout = (count, float(angle_min), float(angle_increment))
         if layout not in self._maps:
-            self._maps[layout] = beam_map(self.policy.beam_angles, *layout)
+            self._maps[layout] = (*beam_map(self.policy.beam_angles, *layout),
+                                  opening_map(self.policy.beam_angles, *layout)
+                                  if self.policy.openings else None)
         return self._maps[layout]
 
     def _refuse(self, reason: str) -> Command:
@@ -409,7 +489,7 @@ class Controller:
         if not valid.any():
             return self._refuse(f"scan has no valid return (all {raw.size} ranges inf, NaN or 0)")
         try:
-            index, covered = self.beams(raw.size, angle_min, angle_increment)
+            index, covered, openings = self.beams(raw.size, angle_min, angle_increment)
         except ValueError as e:
             return self._refuse(f"scan layout is unusable ({e})")
         pose, vel = np.asarray(pose, np.float64), np.asarray(vel, np.float64)
@@ -424,18 +504,23 @@ class Controller:
         distance = math.hypot(goal[0] - pose[0], goal[1] - pose[1])
         if distance < meta["goal_radius"]:
             return self._refuse(f"goal reached ({distance:.3f} m < {meta['goal_radius']} m)")
-        ranges_at = np.where(covered, clean_ranges(raw[index], obs["range_min"], obs["range_max"]),
-                             obs["range_max"])
-        features = scan_features(self.policy, ranges_at)
+        cleaned = clean_ranges(raw, obs["range_min"], obs["range_max"])
+        ranges_at = np.where(covered, cleaned[index], obs["range_max"])
+        features = scan_features(self.policy, ranges_at, None if openings is None else
+                                 opening_ranges(cleaned, *openings, obs["range_max"]))
         if self.history is None:
             self.history = np.broadcast_to(features, (obs["history"], features.size)).copy()
+            self.trail = pose[:2].copy()
         else:
             self.history = np.concatenate([features[None], self.history[:-1]], axis=0)
+            if self.policy.trail:
+                self.trail = self.trail + (pose[:2] - self.trail) / self.policy.trail
         closer = distance < self.best_distance  # always at the first scan (best is inf)
         self.since_best = 0 if closer else self.since_best + 1
         self.best_distance = min(distance, self.best_distance)
         o = observation(self.policy, self.history, pose, vel, goal, self.actions,
-                        (self.since_best, self.best_distance) if self.policy.progress else None)
+                        (self.since_best, self.best_distance) if self.policy.progress else None,
+                        self.trail if self.policy.trail else None)
         a = act(self.policy, o)
         pushed = np.concatenate([np.clip(a, -1.0, 1.0)[None], self.actions])
         self.actions = pushed[:self.policy.actions]

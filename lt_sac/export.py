@@ -73,14 +73,16 @@ def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
                   source: Optional[Sequence[dict]] = None, fusion: Optional[Sequence[dict]] = None,
                   fixed_weight: Optional[float] = None, w_min: float = 0.0, w_max: float = 1.0,
                   source_history: Optional[int] = None, source_progress: bool = False,
-                  provenance: Optional[dict] = None) -> dict[str, np.ndarray]:
+                  source_trail: bool = False, source_openings: bool = False, provenance: Optional[dict] = None) -> dict[str, np.ndarray]:
     """The contents of a policy file for networks acting in the ``NavEnv`` ``env``.
 
     ``actor``, ``source``, ``fusion``: ``lt_sac.nn`` parameters of the policy's own actor, the
     frozen source actor and the fusion network (input statistics and layer normalisation are
     read from them); ``combine`` ``plain``, ``fusion`` or ``residual`` (``lt_sac.controller``);
-    ``source_history``: scans the source sees (default: all); ``source_progress``: whether it
-    sees the progress memory (``envs.observation``). Raises ValueError (the
+    ``source_history``: scans the source sees (default: all); ``source_progress``,
+    ``source_trail``, ``source_openings``: whether it sees the progress and the trail memory
+    and the scans' openings (``envs.observation``).
+    Raises ValueError (the
     controller's ``PolicyFileError``) when the parts do not form a policy."""
     cfg, observer = env.config, env.observer
     if cfg.oracle_inputs:
@@ -101,9 +103,10 @@ def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
         "constants": {"ln_eps": LN_EPS, "var_eps": VAR_EPS, "norm_clip": CLIP},
         "observation": {
             "mode": observer.mode, "history": observer.history, "actions": observer.actions,
-            "progress": observer.progress,
+            "progress": observer.progress, "trail": observer.trail,
+            "openings": observer.openings, "source_openings": bool(source_openings),
             "source_history": observer.history if source_history is None else int(source_history),
-            "source_progress": bool(source_progress),
+            "source_progress": bool(source_progress), "source_trail": bool(source_trail),
             "regions": [np.asarray(r).tolist() for r in observer.regions],
             "region_edges": region_edges(env) if observer.mode == "biom" else None,
             "range_min": cfg.range_min, "range_max": cfg.range_max, "diagonal": env.diagonal,
@@ -191,6 +194,8 @@ def run_policy(run_dir: str | Path, run_index: int = 0) -> RunPolicy:
         pre = load_pretrained(config.pretrained, config.pretrained_run)
         common = dict(source=pre.actor, source_history=pre.env_options.get("history") or 1,
                       source_progress=bool(pre.env_options.get("progress_memory")),
+                      source_trail=bool(pre.env_options.get("trail_memory")),
+                      source_openings=bool(pre.env_options.get("openings")),
                       provenance={**provenance, "pretrained": config.pretrained,
                                   "pretrained_run": config.pretrained_run})
         if config.algo == RESIDUAL:

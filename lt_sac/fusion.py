@@ -33,7 +33,8 @@ from lt_sac.sac import Agent, gaussian_agent
 FUSION_ALGOS = ("t-sac", "lt-sac", "zero-shot")
 TRANSFER_ALGOS = FUSION_ALGOS + ("ft-sac", "f-sac", "residual", "distill")
 OBSERVATION_FIELDS = ("observation", "regions", "region_edges", "history", "action_history",
-                      "progress_memory", "obs_beams", "n_beams", "fov", "range_max")
+                      "progress_memory", "trail_memory", "openings", "obs_beams", "n_beams", "fov",
+                      "range_max")
 """Env options that shape the observation: a pretrained actor only fits a target that matches."""
 
 
@@ -54,8 +55,12 @@ def observation_options(env_options: dict) -> dict:
 
 STACKING_ALGOS = FUSION_ALGOS + ("residual", "distill")
 """Algorithms whose pretrained actor acts beside the new one, so the target may stack more scans
-(``history``) than the source, and may add a progress memory (``progress_memory``) the source
-lacks: the source actor sees the newest scans and no memory (``source_view``)."""
+(``history``) than the source, and may add memories (``MEMORIES``) and ``openings`` the source
+lacks: the source actor sees the newest scans and only its own inputs (``source_view``)."""
+MEMORIES = ("progress_memory", "trail_memory")
+"""The observation's memories, two entries each, last and in this order (``envs.observation``)."""
+ADDABLE = MEMORIES + ("openings",)
+"""Inputs a ``STACKING_ALGOS`` target may have that its source lacks."""
 
 
 def observation_mismatch(source: dict, target: dict, algo: str) -> dict:
@@ -69,26 +74,39 @@ def observation_mismatch(source: dict, target: dict, algo: str) -> dict:
         src, dst = (x if x is not None else 1 for x in diff["history"])
         if dst >= src:
             del diff["history"]
-    if algo in STACKING_ALGOS and "progress_memory" in diff and not source.get("progress_memory"):
-        del diff["progress_memory"]
+    for option in ADDABLE:
+        if algo in STACKING_ALGOS and option in diff and not source.get(option):
+            del diff[option]
     return diff
+
+
+def memory_entries(target: dict, source: dict) -> tuple[int, tuple[int, ...]]:
+    """How many entries the memories (``MEMORIES``) of a ``target`` observation take at its end,
+    and, within them, where each memory the ``source`` has too begins (its two entries)."""
+    present = [m for m in MEMORIES if target.get(m)]
+    return 2 * len(present), tuple(2 * i for i, m in enumerate(present) if source.get(m))
 
 
 def source_view(source: dict, target: dict, obs_size: int):
     """``view(obs)``: what the pretrained actor sees of a target observation of ``obs_size``
-    values, ``[scan features x k, actions x m, heading, distance, v, w, progress memory]``: the
-    newest ``k_source`` scans' features (they lead) and everything after the scans but the
-    memory's two entries when the source has no memory; the observation itself when ``history``
-    and the memory match."""
+    values, ``[scan features x k, actions x m, heading, distance, v, w, memories]``: the newest
+    ``k_source`` scans' features (they lead; each scan's ranges without their openings where the
+    source has none), everything after the scans up to the memories, and the memories' entries
+    the source has too (``memory_entries``); the observation itself when the source has the
+    target's inputs."""
     k_src, k_dst = source.get("history") or 1, target.get("history") or 1
-    memory = 2 * bool(target.get("progress_memory"))
-    dropped = memory if not source.get("progress_memory") else 0
-    if k_src == k_dst and not dropped:
+    size, kept = memory_entries(target, source)
+    halve = bool(target.get("openings")) and not source.get("openings")
+    if k_src == k_dst and 2 * len(kept) == size and not halve:
         return lambda obs: obs
-    scans = obs_size - 4 - 2 * (target.get("action_history") or 0) - memory
-    keep = scans // k_dst * k_src
-    return lambda obs: jnp.concatenate([obs[..., :keep], obs[..., scans:obs_size - dropped]],
-                                       axis=-1)
+    scans = obs_size - 4 - 2 * (target.get("action_history") or 0) - size
+    per_scan = scans // k_dst
+    seen = per_scan // 2 if halve else per_scan  # the ranges lead each scan's features
+    newest = [(0, k_src * per_scan)] if not halve else \
+        [(i * per_scan, i * per_scan + seen) for i in range(k_src)]
+    spans = newest + [(scans, obs_size - size)] + [(obs_size - size + i, obs_size - size + i + 2)
+                                                   for i in kept]
+    return lambda obs: jnp.concatenate([obs[..., a:b] for a, b in spans], axis=-1)
 
 
 def check_compatible(pre: Pretrained, obs_size: int, action_size: int, env_options: dict,

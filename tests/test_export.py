@@ -3,7 +3,7 @@ files and bad input.
 
 Parity: for every kind of policy (plain SAC with observation normalisation and layer norm, BIOM
 with a scan history, T-SAC fusion over a normalised source with a longer history than the
-source's and a progress memory it lacks, LT-SAC fusion over BIOM, residual, zero-shot, FT-SAC
+source's, the openings and the progress and trail memories it lacks, LT-SAC fusion over BIOM, residual, zero-shot, FT-SAC
 inheriting a normalised source's networks, a distilled student with a progress memory, past
 actions in the observation of a policy with a randomised latency) a run folder is
 written in-process (freshly initialised networks, as the training CLI
@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 from deploy_helpers import record_states, run_of, turtlebot_scan, write_run_folder
 from envs.robot import HALF_TRACK, action_to_velocity
 from lt_sac import export
@@ -35,7 +36,8 @@ from lt_sac.nn import with_input_norm
 from lt_sac.runfolder import load_pretrained
 from envs import lidar
 from lt_sac.controller import Controller, PolicyFileError, act, beam_map, clean_ranges, \
-    load_policy, parse_policy, velocity, wrap_angle
+    load_policy, opening_map, opening_ranges, parse_policy, source_index, velocity, wrap_angle
+from lt_sac.fusion import source_view
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = dict(num_envs=4, learning_starts=8, total_steps=16, batch_size=8, buffer_size=64,
@@ -46,7 +48,8 @@ CASES = {  # name: TrainConfig fields; "pretrained" names another case
                     env=SHORT),
     "src-biom": dict(algo="l-sac", scenario="e", hidden=(8,), env={"history": 2, **SHORT}),
     "t-sac": dict(algo="t-sac", scenario="b", hidden=(8,), pretrained="src-raw",
-                  env={"history": 2, "progress_memory": 20, **SHORT}, w_min=0.45, w_max=0.55),
+                  env={"history": 2, "progress_memory": 20, "trail_memory": 10, "openings": True,
+                       **SHORT}, w_min=0.45, w_max=0.55),
     "lt-sac": dict(algo="lt-sac", scenario="e", hidden=(8,), pretrained="src-biom",
                    env={"history": 3, **SHORT}),
     "residual": dict(algo="residual", scenario="a", hidden=(8,), pretrained="src-raw", env=SHORT),
@@ -172,10 +175,50 @@ def test_the_file_carries_what_each_policy_needs(run_folder, exported):
     fused = parse_policy(exported("t-sac").arrays)
     obs = fused.meta["observation"]
     assert (fused.meta["policy"]["combine"], obs["history"], obs["source_history"]) == ("fusion", 2, 1)
-    assert (obs["progress"], obs["source_progress"], fused.obs_size) == (20, False, 2 * 41 + 6)
+    assert (obs["progress"], obs["source_progress"], obs["trail"], obs["source_trail"],
+            obs["openings"], obs["source_openings"], fused.obs_size) == \
+        (20, False, 10, False, True, False, 2 * 82 + 8)
     assert (fused.meta["policy"]["w_min"], fused.meta["policy"]["w_max"]) == (0.45, 0.55)
     assert fused.source.input_mean is not None and fused.fusion is not None
     assert fused.meta["provenance"]["pretrained"] == str(run_folder("src-raw").path)
+
+
+@pytest.mark.parametrize("source", [{}, {"progress_memory": 20}, {"trail_memory": 10},
+                                    {"progress_memory": 20, "trail_memory": 10, "openings": True},
+                                    {"history": 2, "openings": True}])
+def test_the_controller_shows_the_source_what_training_showed_it(exported, source):
+    """The source's view of a target with two scans and their openings, two past actions and
+    both memories, for each input the source may have: the controller's entries are the
+    trainer's (``source_view``)."""
+    fused = parse_policy(exported("t-sac").arrays)
+    target = {"history": 2, "action_history": 2, "progress_memory": 20, "trail_memory": 10,
+              "openings": True}
+    spec = {**fused.meta["observation"], "actions": 2, "source_history": source.get("history", 1),
+            **{f"source_{k}": f"{k}_memory" in source for k in ("progress", "trail")},
+            "source_openings": "openings" in source}
+    policy = fused._replace(meta={**fused.meta, "observation": spec})
+    obs = np.arange(policy.obs_size, dtype=np.float32)
+    trained = np.asarray(source_view(source, target, policy.obs_size)(jnp.asarray(obs)))
+    np.testing.assert_array_equal(obs[source_index(policy)], trained)
+    scans = 41 * (1 + ("openings" in source)) * source.get("history", 1)
+    memories = sum(f"{k}_memory" in source for k in ("progress", "trail"))
+    assert len(trained) == scans + 4 + 4 + 2 * memories
+
+
+@pytest.mark.parametrize("convention", ["ccw-inf", "cw-zero"])
+def test_the_controller_finds_the_openings_the_simulator_finds(exported, convention):
+    """Each beam's opening from a TurtleBot3 scan of the simulator's full-resolution ranges, in
+    either beam order, equals the simulator's (states of (c), whose walls have gaps)."""
+    policy = parse_policy(exported("t-sac").arrays)
+    env = envs.make("c", openings=True, episode_pairs=4)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 6))
+    full = np.asarray(jax.vmap(env.telemetry)(states)["ranges"])
+    chronological, no_return = CONVENTIONS[convention]
+    for obs, ranges in zip(np.asarray(states.obs), full):
+        scan, angle_min, increment = turtlebot_scan(ranges, 3.5, chronological, no_return)
+        pairs, in_sector = opening_map(policy.beam_angles, len(scan), angle_min, increment)
+        got = opening_ranges(clean_ranges(scan, 0.12, 3.5), pairs, in_sector, 3.5)
+        np.testing.assert_allclose(got / 3.5, obs[41:82], atol=1e-6)
 
 
 @pytest.mark.slow

@@ -312,7 +312,8 @@ def test_incompatible_pretrained_run_names_both_sides(biom_source):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("memory", [(), (("progress_memory", 10),)])
+@pytest.mark.parametrize("memory", [(), (("progress_memory", 10),),
+                                    (("progress_memory", 10), ("trail_memory", 5))])
 def test_a_single_scan_source_acts_on_the_newest_scan_of_a_stacked_target(biom_source, memory):
     env = (("history", 3),) + memory
     config = _target("residual", biom_source, env=env)

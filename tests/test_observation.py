@@ -14,7 +14,8 @@ from envs.bounds import observation_bounds
 from hypothesis import given, settings, strategies as st
 
 from envs.observation import (DYNAMIC_REGIONS, STATIC_REGIONS, bitonic_sort, make_observer,
-                              region_members, region_statistics, scan_features)
+                              opening_pairs, opening_ranges, region_members, region_statistics,
+                              scan_features)
 
 # eight beams 45 degrees apart starting behind the robot: -180, -135, ..., 135 degrees
 ANGLES8 = np.deg2rad(np.arange(-180, 180, 45.0))
@@ -262,6 +263,9 @@ def test_empty_region_raises_value_error_naming_it():
     ({"observation": "biom", "region_edges": ((-90, 90),)}, r"-90, 90"),
     ({"history": 0}, "history = 0"),
     ({"progress_memory": -1}, "progress_memory = -1"),
+    ({"trail_memory": -3}, "trail_memory = -3"),
+    ({"openings": True, "observation": "biom"}, "openings = True needs observation = 'raw'"),
+    ({"openings": True, "fov": 3.0}, "openings = True needs a full circle"),
 ])
 def test_bad_observation_options_raise_value_error(options, pattern):
     with pytest.raises(ValueError, match=pattern):
@@ -321,3 +325,95 @@ def test_the_progress_memory_counts_the_steps_since_the_closest_approach():
     assert max(counts) > 4 and counts.count(0) >= 5, counts  # clipped, and restarted
     low, high = observation_bounds(env)
     assert (low[-2:] == 0).all() and (high[-2:] == 1).all() and low[-6] == -1
+
+def test_the_trail_memory_is_the_average_of_past_positions_seen_from_the_robot():
+    """A float64 recurrence over the poses the env reports, rotated into the robot's frame, in
+    every step of a drive with a turn, across an auto-reset (where the trail restarts at the new
+    start), and the rest of the observation unchanged."""
+    horizon = 5
+    env = envs.make("a", trail_memory=horizon, progress_memory=4, episode_pairs=8, time_limit=6.0)
+    plain = envs.make("a", progress_memory=4, episode_pairs=8, time_limit=6.0)
+    assert env.observation_size == plain.observation_size + 2
+    step, plain_step = jax.jit(env.step), jax.jit(plain.step)
+    state = jax.jit(env.reset)(jax.random.key(5))
+    base = jax.jit(plain.reset)(jax.random.key(5))
+    trail = np.asarray(state.pipeline_state.pose[:2], np.float64)
+    np.testing.assert_array_equal(np.asarray(state.obs[-2:]), [0.0, 0.0])  # it starts at the start
+    seen, restarts = [], 0
+    for t in range(45):  # 30-step episodes: one auto-reset
+        action = [0.0, 0.0] if t % 30 < 10 else [0.5, 0.8]  # straight on, then a left turn
+        state, base = step(state, jnp.array(action)), plain_step(base, jnp.array(action))
+        pose = np.asarray(state.pipeline_state.pose, np.float64)
+        if state.done:  # the observation is the new episode's first
+            trail, restarts = pose[:2].copy(), restarts + 1
+        else:
+            trail = trail + (pose[:2] - trail) / horizon
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        d = trail - pose[:2]
+        expected = np.clip(np.array([c * d[0] + s * d[1], c * d[1] - s * d[0]]) / 3.5, -1, 1)
+        np.testing.assert_allclose(np.asarray(state.obs[-2:]), expected, atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(state.obs[:-2]), np.asarray(base.obs))
+        seen.append(expected)
+    seen = np.array(seen)
+    assert restarts == 1
+    assert seen[5, 0] < -0.01 and abs(seen[5, 1]) < 1e-6, seen[5]  # straight on: behind
+    assert seen[20, 1] > 0.005, seen[20]  # turning left: the past lies inside the turn, left
+    low, high = observation_bounds(env)
+    assert (low[-2:] == -1).all() and (high[-2:] == 1).all() and (low[-4:-2] == 0).all()
+
+
+def openings_by_definition(ranges: np.ndarray, angles: np.ndarray, sparse: np.ndarray) -> np.ndarray:
+    """The oracle, one pair and one sector at a time: per sparse beam, the largest min of two
+    neighbouring beams (the last and the first too) over the pairs with a beam in its sector."""
+    n = len(ranges)
+
+    def gap(j, k):
+        return abs((angles[j] - angles[sparse[k]] + math.pi) % (2 * math.pi) - math.pi)
+
+    def in_sector(j, k):
+        return gap(j, k) <= min(gap(j, q) for q in range(len(sparse))) + 1e-4
+
+    return np.array([max(min(ranges[j], ranges[(j + 1) % n]) for j in range(n)
+                         if in_sector(j, k) or in_sector((j + 1) % n, k))
+                     for k in range(len(sparse))])
+
+
+@settings(max_examples=25, deadline=None)
+@given(layout=st.sampled_from([(72, 9), (360, 41), (40, 40)]), seed=st.integers(0, 2 ** 16))
+def test_openings_are_the_widest_gap_two_neighbouring_beams_see(layout, seed):
+    n, m = layout
+    angles, sparse = lidar.beam_angles(n, 2 * math.pi), lidar.sparse_indices(n, m, 2 * math.pi)
+    rng = np.random.default_rng(seed)
+    ranges = rng.uniform(0.12, 3.5, n).astype(np.float32)
+    ranges[rng.random(n) < 0.1] = 3.5  # dropouts
+    got = np.asarray(opening_ranges(jnp.asarray(ranges), opening_pairs(angles, sparse, True)))
+    np.testing.assert_array_equal(got, openings_by_definition(ranges, angles, sparse))
+
+
+def test_a_gap_between_two_sparse_beams_opens_and_one_dropped_beam_does_not():
+    angles, sparse = lidar.beam_angles(360, 2 * math.pi), lidar.sparse_indices(360, 41, 2 * math.pi)
+    ranges = np.full(360, 1.0, np.float32)
+    between = (sparse[10] + sparse[11]) // 2
+    ranges[between - 1:between + 2] = 3.5  # a gap of three beams, seen by no sparse beam
+    ranges[sparse[30] + 2] = 3.5  # one beam dropped
+    assert (ranges[sparse] == 1.0).all()
+    got = np.asarray(opening_ranges(jnp.asarray(ranges), opening_pairs(angles, sparse, True)))
+    opened = np.nonzero(got > 1.0)[0]
+    assert 10 in opened or 11 in opened, got
+    assert set(opened) <= {10, 11} and got[30] == 1.0
+
+
+def test_the_openings_follow_the_ranges_in_a_real_scan():
+    env = envs.make("c", openings=True, episode_pairs=4)
+    plain = envs.make("c", episode_pairs=4)
+    assert env.observation_size == plain.observation_size + 41
+    keys = jax.random.split(jax.random.key(2), 6)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    obs, base = np.asarray(states.obs), np.asarray(jax.jit(jax.vmap(plain.reset))(keys).obs)
+    full = np.asarray(jax.vmap(env.telemetry)(states)["ranges"])
+    np.testing.assert_allclose(obs[:, :41], base[:, :41], atol=1e-6)  # the same sparse ranges
+    np.testing.assert_array_equal(obs[:, 82:], base[:, 41:])  # and the same tail
+    for o, r in zip(obs, full):
+        np.testing.assert_allclose(o[41:82] * 3.5, openings_by_definition(r, env.angles, env.sparse),
+                                   atol=1e-5)
+    assert (obs[:, 41:82] > obs[:, :41] + 0.05).any()  # (c)'s walls have gaps the beams miss
