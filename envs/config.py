@@ -44,8 +44,8 @@ class EnvConfig:
     robot (its frame, over range_max) (0 = none; envs.observation)."""
     openings: bool = False
     """[O] per sparse beam, the widest opening of the full scan around it after the sparse ranges
-    (raw only): gaps that fall between the sparse beams (False = the paper's sparse beams;
-    envs.observation)."""
+    (raw only, a full circle): gaps that fall between the sparse beams (False = the paper's
+    sparse beams; envs.observation)."""
     obs_beams: Optional[int] = None
     """[P] sparse beams the policy sees; None: 41 for raw (a 45-d state, Table 1), 60 for BIOM [O]."""
     reward: str = "plain"
@@ -175,8 +175,9 @@ class EnvConfig:
                 raise ValueError(f"{name} = {getattr(self, name)} must be <= 0 (a penalty)")
         if not 0 <= self.dropout <= 1:
             raise ValueError(f"dropout = {self.dropout} must be in [0, 1]")
-        if int(self.latency) != self.latency:
-            raise ValueError(f"latency = {self.latency} must be whole control steps")
+        for name in ("latency", "progress_memory", "trail_memory"):
+            if int(getattr(self, name)) != getattr(self, name):
+                raise ValueError(f"{name} = {getattr(self, name)} must be whole control steps")
         if self.fov > 2 * math.pi + 1e-9:
             raise ValueError(f"fov = {self.fov} must be <= 2 pi")
         if not self.range_min < self.range_max:

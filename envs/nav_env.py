@@ -122,8 +122,8 @@ class NavEnv(Env):
                                                   cfg.region_edges, cfg.history, cfg.action_history,
                                                   cfg.progress_memory, cfg.trail_memory,
                                                   cfg.openings)
-        self._opening_pairs = observation.opening_pairs(
-            angles, self.sparse, lidar.is_full_circle(cfg.fov)) if cfg.openings else None
+        self._opening_pairs = observation.opening_pairs(angles, self.sparse) \
+            if cfg.openings else None
         self.reward_params = cfg.reward_params()
         self.fidelity_spec = cfg.fidelity_spec()
         self.diagonal = float(2 * np.sqrt(2) * self.scenes.half[0])
@@ -192,9 +192,8 @@ class NavEnv(Env):
         if cfg.collision == "geometric":
             collided = jnp.minimum(d_static, d_mover) < cfg.robot_radius
         else:
-            scan = lidar.cast_rays(scene, centres, pose, *self._sparse_dirs, cfg.range_min,
-                                   cfg.range_max)
-            collided = jnp.min(self._noisy(k_noise, scan, sim.fidelity)) < cfg.collision_range
+            scan, _ = self._noisy_scan(scene, centres, pose, k_noise, sim.fidelity)
+            collided = jnp.min(scan) < cfg.collision_range
         by_mover = collided & (d_mover < d_static)
         clearance = jnp.minimum(d_static, d_mover) - cfg.robot_radius
 
@@ -329,6 +328,18 @@ class NavEnv(Env):
         cfg = self.config
         return fidelity.corrupt_scan(key, scan, fid, self.fidelity_spec, cfg.range_min, cfg.range_max)
 
+    def _noisy_scan(self, scene, centres, pose, key, fid: fidelity.Fidelity):
+        """The sparse scan (S,) m at ``pose`` with the episode's noise and dropouts, and with
+        ``openings`` the full scan (n_beams,) m it is taken from (else None), so that the
+        observation and a LiDAR collision read the same ranges."""
+        cfg = self.config
+        if not cfg.openings:
+            return self._noisy(key, lidar.cast_rays(scene, centres, pose, *self._sparse_dirs,
+                                                    cfg.range_min, cfg.range_max), fid), None
+        full = self._noisy(key, lidar.cast_rays(scene, centres, pose, *self._full_dirs,
+                                                cfg.range_min, cfg.range_max), fid)
+        return full[self.sparse], full
+
     def _new_episode(self, key: jax.Array, sim_key: jax.Array, episode, scene_cdf: jnp.ndarray,
                      scene_id: Optional[jnp.ndarray] = None) -> tuple[SimState, jnp.ndarray]:
         """The first state of an episode (scene, start, goal, mover phases) and the movers'
@@ -372,21 +383,13 @@ class NavEnv(Env):
         return sim, centres
 
     def _observe(self, sim: SimState, centres, fresh, noise_key) -> tuple[SimState, jnp.ndarray]:
-        """Cast the sparse scan at ``sim``'s pose and build the observation; ``fresh`` episodes fill
-        their whole scan history with this scan."""
+        """Cast the scan at ``sim``'s pose (the sparse beams; with ``openings`` the full scan
+        too) and build the observation; ``fresh`` episodes fill their whole scan history with
+        this scan."""
         cfg = self.config
-        if cfg.openings:  # the full scan, its sparse beams and their openings
-            full = self._noisy(noise_key, lidar.cast_rays(
-                self.scene(sim), centres, sim.pose, *self._full_dirs, cfg.range_min,
-                cfg.range_max), sim.fidelity)
-            feat = observation.scan_features(self.observer, full[self.sparse], cfg.range_max,
-                                             observation.opening_ranges(full, self._opening_pairs))
-        else:
-            scan = lidar.cast_rays(self.scene(sim), centres, sim.pose, *self._sparse_dirs,
-                                   cfg.range_min, cfg.range_max)
-            feat = observation.scan_features(self.observer,
-                                             self._noisy(noise_key, scan, sim.fidelity),
-                                             cfg.range_max)
+        scan, full = self._noisy_scan(self.scene(sim), centres, sim.pose, noise_key, sim.fidelity)
+        openings = None if full is None else observation.opening_ranges(full, self._opening_pairs)
+        feat = observation.scan_features(self.observer, scan, cfg.range_max, openings)
         shifted = jnp.concatenate([feat[None], sim.history[:-1]], axis=0)
         history = jnp.where(fresh, jnp.broadcast_to(feat, sim.history.shape), shifted)
         heading = _wrap_angle(jnp.arctan2(sim.goal[1] - sim.pose[1], sim.goal[0] - sim.pose[0])

@@ -8,7 +8,7 @@ w, progress memory, trail memory]``, every entry in about [-1, 1]:
 - ``openings`` (raw only) appends to each scan's features, per sparse beam, the widest opening
   of the full scan around it, over ``range_max``: the longest range that two neighbouring beams
   of the full scan (360 on the LDS-01) both reach, over the neighbouring pairs with a beam in the
-  sparse beam's sector (the full scan's beams nearer to it than to any other sparse beam). A gap
+  sparse beam's sector (the full scan's beams nearest to it; on a tie, in both). A gap
   in a wall that falls between two sparse beams (8.8 degrees apart at 41 beams: a 0.45 m gap 3 m
   away spans 8.6) shows there; one dropped beam (read as ``range_max``) does not open a pair.
 - ``biom``: the sparse beams (60 by default, 6 degrees apart) split into angular regions and, per
@@ -65,6 +65,11 @@ class Observer(NamedTuple):
     progress: int = 0  # the progress memory's horizon, control steps (0: no memory)
     trail: int = 0  # the trail memory's horizon, control steps (0: no memory)
     openings: bool = False  # raw: each scan's features end with its beams' openings
+
+    @property
+    def heading_index(self) -> int:
+        """Where heading / pi sits: after the scans and the past actions."""
+        return self.scan_size * self.history + 2 * self.actions
 
     @property
     def size(self) -> int:
@@ -216,18 +221,16 @@ def region_statistics(ranges: jnp.ndarray, members: Sequence[np.ndarray]) -> jnp
     return statistics(ranges)
 
 
-def opening_pairs(angles: np.ndarray, sparse: np.ndarray, full_circle: bool) -> np.ndarray:
+def opening_pairs(angles: np.ndarray, sparse: np.ndarray) -> np.ndarray:
     """(S, P) indices of the neighbouring pairs (pair ``j``: beams ``j`` and ``j + 1``, the last
-    and the first for a full circle) of the full scan's beams at ``angles`` (N,) rad with a beam
-    in each sparse beam's sector (``sparse`` (S,) indices into them), padded by repeating a
-    pair. A beam as near to two sparse beams as to either (within ``TIE``) is in both sectors."""
+    and the first) of a full circle's beams at ``angles`` (N,) rad with a beam in each sparse
+    beam's sector (``sparse`` (S,) indices into them), padded by repeating a pair. A beam as near
+    to two sparse beams as to either (within ``TIE``) is in both sectors."""
     n = len(angles)
-    gap = angles[:, None] - angles[np.asarray(sparse)][None, :]
-    if full_circle:
-        gap = np.mod(gap + np.pi, 2 * np.pi) - np.pi
-    gap = np.abs(gap)
+    gap = np.abs(np.mod(angles[:, None] - angles[np.asarray(sparse)][None, :] + np.pi, 2 * np.pi)
+                 - np.pi)
     member = gap <= gap.min(axis=1, keepdims=True) + TIE  # (N, S)
-    pairs = np.arange(n if full_circle else n - 1)
+    pairs = np.arange(n)
     in_sector = member[pairs] | member[(pairs + 1) % n]  # (pairs, S)
     lists = [pairs[in_sector[:, k]] for k in range(len(sparse))]
     width = max(len(x) for x in lists)

@@ -58,11 +58,11 @@ COLUMNS = (("scenario", "arena", 0), ("trials", "trials", 0), ("S", "S", 2),
 
 def go_to_goal(env: envs.NavEnv):
     """``act(params, obs, hyper)`` of the scripted controller in ``env``: it reads only the
-    heading entry of the observation (``obs[..., -4]`` = heading / pi)."""
-    w_max = env.config.w_max
+    heading entry of the observation (heading / pi, ``Observer.heading_index``)."""
+    w_max, index = env.config.w_max, env.observer.heading_index
 
     def act(params, obs, hyper):
-        heading = obs[..., -4] * jnp.pi
+        heading = obs[..., index] * jnp.pi
         forward = 2.0 * jnp.maximum(jnp.cos(heading), 0.0) - 1.0  # action 0 maps [-1, 1] to [0, v_max]
         turn = jnp.clip(TURN_GAIN * heading / w_max, -1.0, 1.0)
         return jnp.stack([forward, turn], axis=-1)
@@ -94,6 +94,10 @@ def oracle_planner(env: envs.NavEnv):
     (vx, vy) / v_max in the robot's frame (0 for empty slots)."""
     cfg = env.config
     beams = env.observer.scan_size
+    observer = env.observer
+    if observer.heading_index != beams or observer.size != beams + 4 or observer.openings:
+        raise ValueError("the planner reads one raw scan, heading, distance, v and w before the "
+                         "movers: no history, past actions, memories or openings")
     angles = jnp.asarray(env.angles[env.sparse], jnp.float32)
     v = jnp.repeat(jnp.asarray(PLAN_SPEEDS), PLAN_TURNS) * cfg.v_max
     w = jnp.tile(jnp.linspace(-1.0, 1.0, PLAN_TURNS), len(PLAN_SPEEDS)) * cfg.w_max

@@ -22,9 +22,10 @@ angles (``observation/beam_angles``), and ``meta``, a UTF-8 JSON document (a uin
 - ``observation``: ``mode`` (``raw`` or ``biom``), ``history`` (scans stacked, newest first),
   ``actions`` (past actions in the observation; absent: 0), ``progress`` (the progress memory's
   horizon H in control steps; absent or 0: no memory), ``source_history`` (how many scans
-  the source actor sees: ``view(s)`` keeps the newest ``source_history`` scans' features and
-  everything after the scans), ``source_progress`` (whether the source sees the memory; absent:
-  false, and ``view(s)`` drops its two entries), ``trail`` (the trail memory's horizon H;
+  the source actor sees: ``view(s)`` keeps the newest ``source_history`` scans' features,
+  the entries after the scans up to the memories, and the memories the source sees),
+  ``source_progress`` (whether the source sees the progress memory; absent: false, and
+  ``view(s)`` drops its two entries), ``trail`` (the trail memory's horizon H;
   absent or 0: none), ``source_trail`` (whether the source sees it; absent: false),
   ``openings`` (raw: each scan's features end with its beams' openings; absent: false),
   ``source_openings`` (whether the source sees them; absent: false, and ``view(s)`` keeps each
@@ -80,6 +81,9 @@ META = "meta"
 COMBINES = ("plain", "fusion", "residual")
 MODES = ("raw", "biom")
 BURGER_V_MAX, BURGER_W_MAX = 0.22, 2.84
+MEMORIES = ("progress", "trail")
+"""The observation's memories (their horizons' keys in ``meta["observation"]``), two entries
+each, last and in this order."""
 TIE = 1e-4
 """rad: angles closer than this are equal when a scan beam is put in a sector (``opening_map``;
 ``envs.observation.TIE``)."""
@@ -150,10 +154,10 @@ class Policy(NamedTuple):
                 + 2 * len(self.memories()))
 
     def memories(self, source: bool = False) -> list[str]:
-        """The memories the policy's observation holds, in order (``progress``, ``trail``);
-        ``source``: only those its source actor sees."""
+        """The ``MEMORIES`` the policy's observation holds, in order; ``source``: only those its
+        source actor sees."""
         obs = self.meta["observation"]
-        return [m for m in ("progress", "trail")
+        return [m for m in MEMORIES
                 if getattr(self, m) > 0 and (not source or obs.get(f"source_{m}"))]
 
 
@@ -240,12 +244,17 @@ def _check(policy: Policy) -> None:
     for r in policy.regions:
         if r.ndim != 1 or len(r) == 0 or r.min() < 0 or r.max() >= beams:
             raise ValueError(f"region {r.tolist()} must hold indices into the {beams} beams")
-    for memory in ("progress", "trail"):
+    for memory in MEMORIES:
         horizon = getattr(policy, memory)
         if horizon < 0 or (obs.get(f"source_{memory}") and not horizon):
             raise ValueError(f"{memory} {horizon} with source_{memory} "
                              f"{obs.get(f'source_{memory}')}: a horizon >= 0, and a source sees a "
                              f"memory only where the policy has one")
+    if (policy.openings and obs["mode"] != "raw") or (obs.get("source_openings")
+                                                      and not policy.openings):
+        raise ValueError(f"openings {policy.openings} with mode {obs['mode']!r} and "
+                         f"source_openings {obs.get('source_openings')}: openings need a raw "
+                         f"scan, and a source sees them only where the policy has them")
     expected = {"actor": (policy.obs_size, 4), "fusion": (policy.obs_size, 2),
                 "source": (len(source_index(policy)), 4)}
     for name, sizes in expected.items():
@@ -402,7 +411,8 @@ def scan_features(policy: Policy, ranges: np.ndarray,
     their ``openings`` (P,) m (``opening_ranges``) where the policy has them."""
     obs = policy.meta["observation"]
     if obs["mode"] == "raw":
-        return (ranges if openings is None else np.concatenate([ranges, openings])) / obs["range_max"]
+        both = ranges if openings is None else np.concatenate([ranges, openings])
+        return both / obs["range_max"]
     stats = np.array([[r.min(), r.mean(), r.std(), np.median(r)]
                       for r in (ranges[idx] for idx in policy.regions)])
     return (stats / obs["range_max"] * np.array([1.0, 1.0, 2.0, 1.0])).reshape(-1)
@@ -444,11 +454,10 @@ class Controller:
     """The policy in a control loop: ``step`` per scan returns a ``Command``. It keeps the scan
     history (filled with the first scan after ``reset``, as the simulator fills it at an
     episode's start), the progress memory's count and smallest distance and the trail point,
-    and refuses, with a
-    zero command and a reason, a scan without any valid return (every range inf, NaN or 0: a
-    sensor fault, or nothing within range_max), a non-finite pose or velocity, no goal, and a
-    reached goal; each refusal restarts the history, the past actions of the observation (which
-    then read as stops) and the memory.
+    and refuses, with a zero command and a reason, a scan without any valid return (every range
+    inf, NaN or 0: a sensor fault, or nothing within range_max), a non-finite pose or velocity,
+    no goal, and a reached goal; each refusal restarts the history, the past actions of the observation (which
+    then read as stops) and the memories.
     Commands are clamped to ``v_limit``, ``w_limit`` (the Burger's by default)."""
 
     def __init__(self, policy: Policy, v_limit: float = BURGER_V_MAX, w_limit: float = BURGER_W_MAX):
@@ -506,11 +515,12 @@ class Controller:
             return self._refuse(f"goal reached ({distance:.3f} m < {meta['goal_radius']} m)")
         cleaned = clean_ranges(raw, obs["range_min"], obs["range_max"])
         ranges_at = np.where(covered, cleaned[index], obs["range_max"])
-        features = scan_features(self.policy, ranges_at, None if openings is None else
-                                 opening_ranges(cleaned, *openings, obs["range_max"]))
+        widest = None if openings is None else np.where(  # a beam off the scan: no return
+            covered, opening_ranges(cleaned, *openings, obs["range_max"]), obs["range_max"])
+        features = scan_features(self.policy, ranges_at, widest)
         if self.history is None:
             self.history = np.broadcast_to(features, (obs["history"], features.size)).copy()
-            self.trail = pose[:2].copy()
+            self.trail = pose[:2].copy() if self.policy.trail else None
         else:
             self.history = np.concatenate([features[None], self.history[:-1]], axis=0)
             if self.policy.trail:
@@ -520,7 +530,7 @@ class Controller:
         self.best_distance = min(distance, self.best_distance)
         o = observation(self.policy, self.history, pose, vel, goal, self.actions,
                         (self.since_best, self.best_distance) if self.policy.progress else None,
-                        self.trail if self.policy.trail else None)
+                        self.trail)
         a = act(self.policy, o)
         pushed = np.concatenate([np.clip(a, -1.0, 1.0)[None], self.actions])
         self.actions = pushed[:self.policy.actions]

@@ -73,7 +73,8 @@ def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
                   source: Optional[Sequence[dict]] = None, fusion: Optional[Sequence[dict]] = None,
                   fixed_weight: Optional[float] = None, w_min: float = 0.0, w_max: float = 1.0,
                   source_history: Optional[int] = None, source_progress: bool = False,
-                  source_trail: bool = False, source_openings: bool = False, provenance: Optional[dict] = None) -> dict[str, np.ndarray]:
+                  source_trail: bool = False, source_openings: bool = False,
+                  provenance: Optional[dict] = None) -> dict[str, np.ndarray]:
     """The contents of a policy file for networks acting in the ``NavEnv`` ``env``.
 
     ``actor``, ``source``, ``fusion``: ``lt_sac.nn`` parameters of the policy's own actor, the

@@ -66,7 +66,7 @@ ADDABLE = MEMORIES + ("openings",)
 def observation_mismatch(source: dict, target: dict, algo: str) -> dict:
     """The observation options (``OBSERVATION_FIELDS``) that keep a pretrained actor from acting
     in the target, as {option: (source, target)}; empty when it fits. For ``STACKING_ALGOS`` a
-    target ``history`` at least the source's is allowed, and a ``progress_memory`` where the
+    target ``history`` at least the source's is allowed, and each of ``ADDABLE`` where the
     source has none."""
     diff = {k: (source.get(k), target.get(k)) for k in OBSERVATION_FIELDS
             if source.get(k) != target.get(k)}
@@ -80,7 +80,7 @@ def observation_mismatch(source: dict, target: dict, algo: str) -> dict:
     return diff
 
 
-def memory_entries(target: dict, source: dict) -> tuple[int, tuple[int, ...]]:
+def memory_entries(source: dict, target: dict) -> tuple[int, tuple[int, ...]]:
     """How many entries the memories (``MEMORIES``) of a ``target`` observation take at its end,
     and, within them, where each memory the ``source`` has too begins (its two entries)."""
     present = [m for m in MEMORIES if target.get(m)]
@@ -95,7 +95,7 @@ def source_view(source: dict, target: dict, obs_size: int):
     the source has too (``memory_entries``); the observation itself when the source has the
     target's inputs."""
     k_src, k_dst = source.get("history") or 1, target.get("history") or 1
-    size, kept = memory_entries(target, source)
+    size, kept = memory_entries(source, target)
     halve = bool(target.get("openings")) and not source.get("openings")
     if k_src == k_dst and 2 * len(kept) == size and not halve:
         return lambda obs: obs

@@ -3,10 +3,10 @@ files and bad input.
 
 Parity: for every kind of policy (plain SAC with observation normalisation and layer norm, BIOM
 with a scan history, T-SAC fusion over a normalised source with a longer history than the
-source's, the openings and the progress and trail memories it lacks, LT-SAC fusion over BIOM, residual, zero-shot, FT-SAC
-inheriting a normalised source's networks, a distilled student with a progress memory, past
-actions in the observation of a policy with a randomised latency) a run folder is
-written in-process (freshly initialised networks, as the training CLI
+source's, the openings and the progress and trail memories it lacks, LT-SAC fusion over BIOM,
+residual, zero-shot, FT-SAC inheriting a normalised source's networks, a distilled student with a
+progress memory, past actions in the observation of a policy with a randomised latency) a run
+folder is written in-process (freshly initialised networks, as the training CLI
 lays them out), exported with ``lt_sac.export.run_policy``, and 1000 simulator states (8 envs x 125
 steps driven by the jitted policy ``Agent.act``) are replayed through ``Controller.step`` from the
 full-resolution scan in a TurtleBot3 convention (tests/deploy_helpers.py builds it independently
@@ -203,22 +203,53 @@ def test_the_controller_shows_the_source_what_training_showed_it(exported, sourc
     scans = 41 * (1 + ("openings" in source)) * source.get("history", 1)
     memories = sum(f"{k}_memory" in source for k in ("progress", "trail"))
     assert len(trained) == scans + 4 + 4 + 2 * memories
+    if source == {"trail_memory": 10}:  # by hand: 2 x 82 scan values, 4 + 4, progress, trail
+        assert trained.tolist() == list(range(41)) + list(range(164, 172)) + [174, 175]
 
 
 @pytest.mark.parametrize("convention", ["ccw-inf", "cw-zero"])
-def test_the_controller_finds_the_openings_the_simulator_finds(exported, convention):
+def test_the_controller_finds_the_openings_the_simulator_finds(convention):
     """Each beam's opening from a TurtleBot3 scan of the simulator's full-resolution ranges, in
     either beam order, equals the simulator's (states of (c), whose walls have gaps)."""
-    policy = parse_policy(exported("t-sac").arrays)
     env = envs.make("c", openings=True, episode_pairs=4)
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 6))
     full = np.asarray(jax.vmap(env.telemetry)(states)["ranges"])
     chronological, no_return = CONVENTIONS[convention]
     for obs, ranges in zip(np.asarray(states.obs), full):
         scan, angle_min, increment = turtlebot_scan(ranges, 3.5, chronological, no_return)
-        pairs, in_sector = opening_map(policy.beam_angles, len(scan), angle_min, increment)
+        pairs, in_sector = opening_map(env.angles[env.sparse], len(scan), angle_min, increment)
         got = opening_ranges(clean_ranges(scan, 0.12, 3.5), pairs, in_sector, 3.5)
         np.testing.assert_allclose(got / 3.5, obs[41:82], atol=1e-6)
+
+
+def test_a_scan_short_of_a_circle_opens_only_what_it_covers():
+    """Three beams ahead: two pairs and no wrap; the beam behind has no pair (no return)."""
+    pairs, in_sector = opening_map(np.array([0.0, math.pi]), 3, -0.1, 0.1)
+    assert pairs.tolist() == [[0, 1], [1, 2]] and in_sector.tolist() == [[True, False]] * 2
+    widest = opening_ranges(np.array([1.0, 2.0, 3.0]), pairs, in_sector, 3.5)
+    np.testing.assert_array_equal(widest, [2.0, 3.5])
+
+
+def test_the_controller_keeps_the_trail_as_the_simulator_does(exported):
+    """The trail memory over scans from a known path: the pose at the first scan, then
+    ``p + (x - p) / H`` per scan, in the robot's frame over range_max; restarted by ``reset``."""
+    policy = parse_policy(exported("t-sac").arrays)
+    horizon, controller = policy.trail, Controller(policy)
+    scan, angle_min, increment = turtlebot_scan(np.full(360, 2.0), 3.5)
+    poses = [(0.1 * t, 0.05 * t * t, 0.3 * t) for t in range(12)]
+    trail = None
+    for t, pose in enumerate(poses):
+        if t == 7:
+            controller.reset()
+            trail = None
+        cmd = controller.step(scan, angle_min, increment, pose, (0.1, 0.0), (2.5, 2.5))
+        xy = np.array(pose[:2])
+        trail = xy if trail is None else trail + (xy - trail) / horizon
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        d = trail - xy
+        expected = np.clip([c * d[0] + s * d[1], c * d[1] - s * d[0]], -3.5, 3.5) / 3.5
+        np.testing.assert_allclose(cmd.observation[-2:], expected, atol=1e-12)
+    assert abs(cmd.observation[-1]) > 0.01  # the path curves: the trail is off to a side
 
 
 @pytest.mark.slow

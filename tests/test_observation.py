@@ -264,6 +264,7 @@ def test_empty_region_raises_value_error_naming_it():
     ({"history": 0}, "history = 0"),
     ({"progress_memory": -1}, "progress_memory = -1"),
     ({"trail_memory": -3}, "trail_memory = -3"),
+    ({"trail_memory": 2.5}, "trail_memory = 2.5 must be whole control steps"),
     ({"openings": True, "observation": "biom"}, "openings = True needs observation = 'raw'"),
     ({"openings": True, "fov": 3.0}, "openings = True needs a full circle"),
 ])
@@ -326,6 +327,7 @@ def test_the_progress_memory_counts_the_steps_since_the_closest_approach():
     low, high = observation_bounds(env)
     assert (low[-2:] == 0).all() and (high[-2:] == 1).all() and low[-6] == -1
 
+
 def test_the_trail_memory_is_the_average_of_past_positions_seen_from_the_robot():
     """A float64 recurrence over the poses the env reports, rotated into the robot's frame, in
     every step of a drive with a turn, across an auto-reset (where the trail restarts at the new
@@ -362,7 +364,8 @@ def test_the_trail_memory_is_the_average_of_past_positions_seen_from_the_robot()
     assert (low[-2:] == -1).all() and (high[-2:] == 1).all() and (low[-4:-2] == 0).all()
 
 
-def openings_by_definition(ranges: np.ndarray, angles: np.ndarray, sparse: np.ndarray) -> np.ndarray:
+def openings_by_definition(ranges: np.ndarray, angles: np.ndarray,
+                           sparse: np.ndarray) -> np.ndarray:
     """The oracle, one pair and one sector at a time: per sparse beam, the largest min of two
     neighbouring beams (the last and the first too) over the pairs with a beam in its sector."""
     n = len(ranges)
@@ -386,7 +389,7 @@ def test_openings_are_the_widest_gap_two_neighbouring_beams_see(layout, seed):
     rng = np.random.default_rng(seed)
     ranges = rng.uniform(0.12, 3.5, n).astype(np.float32)
     ranges[rng.random(n) < 0.1] = 3.5  # dropouts
-    got = np.asarray(opening_ranges(jnp.asarray(ranges), opening_pairs(angles, sparse, True)))
+    got = np.asarray(opening_ranges(jnp.asarray(ranges), opening_pairs(angles, sparse)))
     np.testing.assert_array_equal(got, openings_by_definition(ranges, angles, sparse))
 
 
@@ -397,7 +400,7 @@ def test_a_gap_between_two_sparse_beams_opens_and_one_dropped_beam_does_not():
     ranges[between - 1:between + 2] = 3.5  # a gap of three beams, seen by no sparse beam
     ranges[sparse[30] + 2] = 3.5  # one beam dropped
     assert (ranges[sparse] == 1.0).all()
-    got = np.asarray(opening_ranges(jnp.asarray(ranges), opening_pairs(angles, sparse, True)))
+    got = np.asarray(opening_ranges(jnp.asarray(ranges), opening_pairs(angles, sparse)))
     opened = np.nonzero(got > 1.0)[0]
     assert 10 in opened or 11 in opened, got
     assert set(opened) <= {10, 11} and got[30] == 1.0
@@ -414,6 +417,6 @@ def test_the_openings_follow_the_ranges_in_a_real_scan():
     np.testing.assert_allclose(obs[:, :41], base[:, :41], atol=1e-6)  # the same sparse ranges
     np.testing.assert_array_equal(obs[:, 82:], base[:, 41:])  # and the same tail
     for o, r in zip(obs, full):
-        np.testing.assert_allclose(o[41:82] * 3.5, openings_by_definition(r, env.angles, env.sparse),
-                                   atol=1e-5)
+        expected = openings_by_definition(r, env.angles, env.sparse)
+        np.testing.assert_allclose(o[41:82] * 3.5, expected, atol=1e-5)
     assert (obs[:, 41:82] > obs[:, :41] + 0.05).any()  # (c)'s walls have gaps the beams miss
