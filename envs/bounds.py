@@ -6,17 +6,17 @@ memories:
 
 - scan features lie in [0, 1]: ranges (and openings, a min of two of them) are clipped to
   [range_min, range_max] and divided by range_max; BIOM's min, mean and median likewise, and its
-  doubled standard deviation of values in
-  [0, 1] is at most 1; a float32 mean of ranges all at range_max can round a few ulp above 1
-  (measured 1.0000001), so their bound is ``1 + ROUNDING``;
+  doubled standard deviation of values in [0, 1] is at most 1; a float32 mean of ranges all at
+  range_max can round a few ulp above 1 (measured 1.0000001), so their bound is
+  ``1 + ROUNDING``;
 - heading is wrapped to [-pi, pi), so heading / pi is in [-1, 1];
 - the robot never leaves the arena by more than one step, and goals keep ``start_clearance`` from
   the walls, so distance / diagonal is in [0, 1];
 - v is clipped to [0, v_max]; w = a w_max with a in [-1, 1], unless motor noise scales it or
   acceleration limits step it (both can leave it a little past w_max): then w is unbounded;
 - past actions are in [-1, 1]; the progress memory's count over its horizon is clipped to
-  [0, 1], and the distance above the episode's smallest (which includes the current one) is in [0, 1] of the
-  diagonal as the distance itself is; the trail memory is clipped to [-1, 1];
+  [0, 1], and the distance above the episode's smallest (which includes the current one) is in
+  [0, 1] of the diagonal as the distance itself is; the trail memory is clipped to [-1, 1];
 - the diagnostic ``oracle_inputs`` after them are left unbounded.
 """
 from __future__ import annotations

@@ -81,6 +81,7 @@ META = "meta"
 COMBINES = ("plain", "fusion", "residual")
 MODES = ("raw", "biom")
 BURGER_V_MAX, BURGER_W_MAX = 0.22, 2.84
+"""The TurtleBot3 Burger's limits (m/s, rad/s), which every command is clamped to by default."""
 MEMORIES = ("progress", "trail")
 """The observation's memories (their horizons' keys in ``meta["observation"]``), two entries
 each, last and in this order."""
@@ -89,7 +90,6 @@ TIE = 1e-4
 ``envs.observation.TIE``)."""
 STOP = np.array([-1.0, 0.0])
 """The action of v = 0, w = 0: what the past actions read before an episode's first command."""
-"""The TurtleBot3 Burger's limits (m/s, rad/s), which every command is clamped to by default."""
 
 
 class PolicyFileError(ValueError):
