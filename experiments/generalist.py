@@ -102,9 +102,9 @@ Training setups (5 seeds vmapped per cell, ``STEPS`` env steps each unless said)
 - on the 500 k clone with the progress memory, for the walls' timeouts (searches along a wall
   that turn back before its gap, seen in the held-out walls layouts' trajectories): a memory of
   where the robot has been (``trail_memory``, ``TRAIL`` steps: the average of its past
-  positions, seen from the robot), and each sparse beam's widest opening in the full 360-beam
-  scan (``openings``: gaps that fall between the sparse beams), each with seeds 5-9 as a
-  replicate.
+  positions, seen from the robot; also with three times the horizon), and each sparse beam's
+  widest opening in the full 360-beam scan (``openings``: gaps that fall between the sparse
+  beams), each with seeds 5-9 as a replicate.
 
 Inputs: the observation always carries the previous executed (v, w).
 
@@ -472,7 +472,10 @@ def cells(quick: bool = False) -> list[Cell]:
         remembering[2], name=f"{remembering[2].name}-trail-{TRAIL}",
         env=replaced(remembering[2].env, (("trail_memory", TRAIL),)),
         label=f"{remembering[2].label}, a trail memory of {TRAIL} steps")
-    grid += [trailing, seeds_5_9(trailing)]
+    grid += [trailing, seeds_5_9(trailing), dataclasses.replace(  # a longer trail
+        trailing, name=trailing.name.replace(f"-trail-{TRAIL}", f"-trail-{3 * TRAIL}"),
+        env=replaced(trailing.env, (("trail_memory", 3 * TRAIL),)),
+        label=trailing.label.replace(f"trail memory of {TRAIL}", f"trail memory of {3 * TRAIL}"))]
     # the widest opening of the full scan around each beam (the gaps between the sparse beams)
     opening = dataclasses.replace(
         remembering[2], name=f"{remembering[2].name}-openings",
