@@ -456,8 +456,8 @@ class Controller:
     episode's start), the progress memory's count and smallest distance and the trail point,
     and refuses, with a zero command and a reason, a scan without any valid return (every range
     inf, NaN or 0: a sensor fault, or nothing within range_max), a non-finite pose or velocity,
-    no goal, and a reached goal; each refusal restarts the history, the past actions of the observation (which
-    then read as stops) and the memories.
+    no goal, and a reached goal; each refusal restarts the history, the past actions of the
+    observation (which then read as stops) and the memories.
     Commands are clamped to ``v_limit``, ``w_limit`` (the Burger's by default)."""
 
     def __init__(self, policy: Policy, v_limit: float = BURGER_V_MAX, w_limit: float = BURGER_W_MAX):

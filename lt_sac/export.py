@@ -4,12 +4,13 @@ the NumPy-only ``lt_sac.controller`` (and the ROS node ``lt_sac.ros.controller``
 The file (format and fields: ``lt_sac.controller``) holds the deterministic policy of run ``I`` of
 the sweep in ``RUN_DIR`` (the actor, or with ``policy_average`` its running average, as the run's
 evaluation acts: ``lt_sac.trainer.policy_params``), whatever its algorithm: plain SAC / L-SAC /
-FT-SAC / F-SAC (one actor), T-SAC / LT-SAC (FPTM: the frozen source actor of the ``--pretrained`` run, the new actor and the
-fusion network w(s) with the run's clamp ``[w_min, w_max]``), zero-shot (the source with w = 1),
-residual (source + residual actor); with everything needed to rebuild the observation from a raw
-scan: observation mode, the policy's beam angles, BIOM regions, scan history (the target's and
-what the source sees of it), normalisation statistics when the policy has them, range limits,
-velocity scales, goal radius, control period, and the format version. ``--onnx FILE.onnx``
+FT-SAC / F-SAC (one actor), T-SAC / LT-SAC (FPTM: the frozen source actor of the
+``--pretrained`` run, the new actor and the fusion network w(s) with the run's clamp ``[w_min,
+w_max]``), zero-shot (the source with w = 1), residual (source + residual actor); with
+everything needed to rebuild the observation from a raw scan: observation mode, the policy's
+beam angles, BIOM regions, scan history (the target's and what the source sees of it), the
+memories and openings, normalisation statistics when the policy has them, range limits, velocity
+scales, goal radius, control period, and the format version. ``--onnx FILE.onnx``
 (the ``export`` extra) writes the same network as ONNX, checked with onnxruntime against JAX
 (exit 3, nothing written, when they differ by more than 1e-5). Bad input exits with status 2
 and a message.
@@ -72,20 +73,19 @@ def region_edges(env: Any) -> list:
 def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
                   source: Optional[Sequence[dict]] = None, fusion: Optional[Sequence[dict]] = None,
                   fixed_weight: Optional[float] = None, w_min: float = 0.0, w_max: float = 1.0,
-                  source_history: Optional[int] = None, source_progress: bool = False,
-                  source_trail: bool = False, source_openings: bool = False,
+                  source_options: Optional[dict] = None,
                   provenance: Optional[dict] = None) -> dict[str, np.ndarray]:
     """The contents of a policy file for networks acting in the ``NavEnv`` ``env``.
 
     ``actor``, ``source``, ``fusion``: ``lt_sac.nn`` parameters of the policy's own actor, the
     frozen source actor and the fusion network (input statistics and layer normalisation are
     read from them); ``combine`` ``plain``, ``fusion`` or ``residual`` (``lt_sac.controller``);
-    ``source_history``: scans the source sees (default: all); ``source_progress``,
-    ``source_trail``, ``source_openings``: whether it sees the progress and the trail memory
-    and the scans' openings (``envs.observation``).
-    Raises ValueError (the
-    controller's ``PolicyFileError``) when the parts do not form a policy."""
+    ``source_options``: the source run's env options, from which the file records what of the
+    observation the source sees (its scans, memories and openings; ``envs.observation``); None:
+    every scan and no memory or openings. Raises ValueError (the controller's
+    ``PolicyFileError``) when the parts do not form a policy."""
     cfg, observer = env.config, env.observer
+    src = source_options or {}
     if cfg.oracle_inputs:
         raise ValueError(f"the policy observes oracle_inputs = {list(cfg.oracle_inputs)}, "
                          f"features of the simulator that no robot's sensors give: a diagnostic "
@@ -104,10 +104,12 @@ def policy_arrays(env: Any, actor: Sequence[dict], combine: str = "plain",
         "constants": {"ln_eps": LN_EPS, "var_eps": VAR_EPS, "norm_clip": CLIP},
         "observation": {
             "mode": observer.mode, "history": observer.history, "actions": observer.actions,
-            "progress": observer.progress, "trail": observer.trail,
-            "openings": observer.openings, "source_openings": bool(source_openings),
-            "source_history": observer.history if source_history is None else int(source_history),
-            "source_progress": bool(source_progress), "source_trail": bool(source_trail),
+            "progress": observer.progress, "trail": observer.trail, "openings": observer.openings,
+            "source_history": observer.history if source_options is None
+            else int(src.get("history") or 1),
+            "source_progress": bool(src.get("progress_memory")),
+            "source_trail": bool(src.get("trail_memory")),
+            "source_openings": bool(src.get("openings")),
             "regions": [np.asarray(r).tolist() for r in observer.regions],
             "region_edges": region_edges(env) if observer.mode == "biom" else None,
             "range_min": cfg.range_min, "range_max": cfg.range_max, "diagonal": env.diagonal,
@@ -193,10 +195,7 @@ def run_policy(run_dir: str | Path, run_index: int = 0) -> RunPolicy:
         contents = policy_arrays(trainer.env, actor, provenance=provenance)
     else:
         pre = load_pretrained(config.pretrained, config.pretrained_run)
-        common = dict(source=pre.actor, source_history=pre.env_options.get("history") or 1,
-                      source_progress=bool(pre.env_options.get("progress_memory")),
-                      source_trail=bool(pre.env_options.get("trail_memory")),
-                      source_openings=bool(pre.env_options.get("openings")),
+        common = dict(source=pre.actor, source_options=pre.env_options,
                       provenance={**provenance, "pretrained": config.pretrained,
                                   "pretrained_run": config.pretrained_run})
         if config.algo == RESIDUAL:
