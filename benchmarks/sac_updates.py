@@ -119,7 +119,6 @@ def ours_update_cell(hidden: tuple, batch: int, updates: int, data: dict) -> Cel
     agent = gaussian_agent(OBS, ACT, hidden)
     params, opt = sac_init(jax.random.key(0), agent, OBS, ACT, hidden, hyper)
     buffer = full_ours_buffer(data)
-    target_entropy = -float(ACT)
 
     def loop(carry, buffer, hyper):  # lt_sac.trainer's inner `update` scan, verbatim in effect
         params, opt, key = carry
@@ -129,7 +128,7 @@ def ours_update_cell(hidden: tuple, batch: int, updates: int, data: dict) -> Cel
             params, opt = c
             k_batch, k_loss = jax.random.split(k)
             b = replay_sample(buffer, k_batch, batch)
-            params, opt, diag = sac_update(params, opt, b, k_loss, hyper, agent, target_entropy, None)
+            params, opt, diag = sac_update(params, opt, b, k_loss, hyper, agent, None)
             return (params, opt), diag
 
         (params, opt), diag = jax.lax.scan(update, (params, opt), jax.random.split(k_upd, updates))
@@ -138,7 +137,7 @@ def ours_update_cell(hidden: tuple, batch: int, updates: int, data: dict) -> Cel
     carry = fresh((params, opt, jax.random.key(2)))
     c, cs = compile_ahead(loop, carry, buffer, hyper)
     # XLA's count for one update (all ops), as a check of the analytic count.
-    one = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, target_entropy))
+    one = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent))
     b0 = jax.tree_util.tree_map(lambda d: d[:batch], buffer.data)
     return Cell(f"ours {hidden[0]}x{len(hidden)}", lambda cr: c(cr, buffer, hyper)[0], carry,
                 updates, cs, kind="update", impl="ours", hidden=list(hidden), batch=batch,

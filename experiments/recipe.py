@@ -27,7 +27,9 @@ after every chunk:
   ``STEPS``), and on top of collision -30: collision -50, 128 x 2 networks, a batch of 512, and
   the actor's running average acting at evaluation (``policy_average``; training is unchanged by
   it, so this cell trains what collision -30 trains and evaluates another policy), beside
-  collision -30 measured again (a cell of its own, so that each row has its session).
+  collision -30 measured again (a cell of its own, so that each row has its session); and the
+  temperature's target entropy at -2 and -0.5 per action dimension instead of SAC's -1
+  (``target_entropy_per_dim``: a narrower and a wider policy while training).
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -40,7 +42,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 62 cells, ~3 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 64 cells, ~3 h on 2 cores, one at a time
     python -m experiments.recipe --only proximity-400k-collision-50   # one variant's cells
 """
 from __future__ import annotations
@@ -153,6 +155,18 @@ VARIANTS = {
                                             + (("policy_average", 0.999),
                                                ("total_steps", LONG_STEPS)),
                                             PATH_PROXIMITY + (("collision_reward", -30.0),)),
+    # the temperature's target entropy (SAC's -1 per action dimension): a narrower and a wider
+    # policy in training
+    "proximity-400k-collision-30-entropy-2": ("the proximity preset, 400 k steps, collision -30, "
+                                              "target entropy -2 per action dimension", RECIPE
+                                              + (("target_entropy_per_dim", -2.0),
+                                                 ("total_steps", LONG_STEPS)),
+                                              PATH_PROXIMITY + (("collision_reward", -30.0),)),
+    "proximity-400k-collision-30-entropy-0.5": ("the proximity preset, 400 k steps, collision "
+                                                "-30, target entropy -0.5 per action dimension",
+                                                RECIPE + (("target_entropy_per_dim", -0.5),
+                                                          ("total_steps", LONG_STEPS)),
+                                                PATH_PROXIMITY + (("collision_reward", -30.0),)),
     # and what collision -30, which lifted (f), does on (c) and (a)
     "proximity-collision-30": ("the proximity preset, collision -30", RECIPE,
                                PATH_PROXIMITY + (("collision_reward", -30.0),)),
@@ -160,7 +174,8 @@ VARIANTS = {
 LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers",
                  "proximity-400k-collision-30", "proximity-400k-collision-50",
                  "proximity-400k-collision-30-wide", "proximity-400k-collision-30-batch512",
-                 "proximity-400k-collision-30-again", "proximity-400k-collision-30-average")
+                 "proximity-400k-collision-30-again", "proximity-400k-collision-30-average",
+                 "proximity-400k-collision-30-entropy-2", "proximity-400k-collision-30-entropy-0.5")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
              "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS},

@@ -19,7 +19,7 @@ from lt_sac.sac import Hyper
 ALGOS = ("sac", "l-sac") + TRANSFER_ALGOS
 LAYER_NORMS = ("none", "critic", "actor", "both")
 DISTILL_WHERE = ("everywhere", "movers")
-SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max", "distill")
+SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max", "distill", "target_entropy_per_dim")
 PROGRAMS = ("init", "chunk", "evaluation")
 """The programs a run compiles (``lt_sac.sweep.Sweep``), which ``quick_compile`` can name."""
 
@@ -78,6 +78,11 @@ class TrainConfig:
     gamma: float = 0.99  # [P]
     tau: float = 0.005  # [P]
     init_alpha: float = 0.2  # [P]
+    target_entropy_per_dim: float = -1.0
+    """[P] the temperature's target entropy (nats) per action dimension: the target is this times
+    dim(A), SAC's -dim(A) at -1 (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and
+    Applications"). Below log 2 = 0.693, the entropy of a uniform action on [-1, 1], the most a
+    squashed policy can have."""
     w_min: float = 0.0  # fusion clamp (transfer algorithms)
     w_max: float = 1.0
     distill: float = 0.2
@@ -212,6 +217,9 @@ class TrainConfig:
             raise ValueError(f"tau = {self.tau} must be in (0, 1]")
         if not self.init_alpha > 0:
             raise ValueError(f"init_alpha = {self.init_alpha} must be > 0")
+        if not -math.inf < self.target_entropy_per_dim < math.log(2.0):
+            raise ValueError(f"target_entropy_per_dim = {self.target_entropy_per_dim} must be "
+                             "finite and below log 2 = 0.693 (a uniform action on [-1, 1])")
         if not 0 <= self.w_min <= self.w_max <= 1:
             raise ValueError(f"fusion clamp w_min = {self.w_min}, w_max = {self.w_max} must "
                              f"satisfy 0 <= w_min <= w_max <= 1")

@@ -12,7 +12,8 @@ Per update, on a batch ``(s, a, r, s', terminated, truncated)`` (and, for n-step
   brax's SAC does.
 - actor: ``mean(alpha log pi(a_new|s) - min_i Q_i(s, a))`` with ``a`` the executed action (for
   plain SAC ``a = a_new``), on the critics just updated.
-- temperature: ``-log_alpha * mean(log pi(a_new|s) + target_entropy)``, target entropy -dim(A).
+- temperature: ``-log_alpha * mean(log pi(a_new|s) + target_entropy)``, target entropy
+  ``hyper.target_entropy_per_dim * dim(A)`` (-dim(A) by default).
 - targets: ``Q' <- tau Q + (1 - tau) Q'``.
 
 CrossQ (Bhatt et al., ICLR 2024; ``crossq=True``, critics made with ``batch_renorm``): no target
@@ -69,6 +70,7 @@ class Hyper(NamedTuple):
     w_min: jnp.ndarray  # fusion weight clamp (FPTM only)
     w_max: jnp.ndarray
     distill: jnp.ndarray  # weight of the distillation term (``distillation_loss``; teacher only)
+    target_entropy_per_dim: jnp.ndarray  # the temperature's target entropy per action dimension
 
 
 class Agent(NamedTuple):
@@ -201,7 +203,7 @@ def distillation_loss(q: jnp.ndarray, q_teacher: jnp.ndarray, mode: jnp.ndarray,
 
 
 def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array, hyper: Hyper,
-               agent: Agent, target_entropy: float, max_grad_norm: Optional[float] = None,
+               agent: Agent, max_grad_norm: Optional[float] = None,
                update_actor: bool | jnp.ndarray = True, crossq: bool = False,
                q_filter: bool = True):
     """One gradient step of critics, actor and temperature (the last two when ``update_actor``),
@@ -266,6 +268,7 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
             a_grads = jax.tree_util.tree_map(lambda g, m: g * m, a_grads, agent.trainable)
         actor, actor_opt = adam_update(a_grads, actor_opt, actor, hyper.lr,
                                        max_grad_norm=max_grad_norm)
+        target_entropy = hyper.target_entropy_per_dim * batch["action"].shape[-1]
         entropy_gap = jax.lax.stop_gradient(jnp.mean(logp) + target_entropy)
         alpha_loss, alpha_grad = jax.value_and_grad(lambda la: -la * entropy_gap)(log_alpha)
         log_alpha, alpha_opt = adam_update(alpha_grad, alpha_opt, log_alpha, hyper.lr)

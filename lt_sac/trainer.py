@@ -254,7 +254,6 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
     agent = agent or gaussian_agent(obs_size, action_size, hidden, config.actor_layer_norm)
     state_size = privileged_size(env)
     check_started_critics(agent, obs_size, action_size, hidden, state_size, config)
-    target_entropy = -float(action_size)
     n = config.num_envs
     n_scenes = _pool_size(env, config)
     teach = teach_rule(env, config)
@@ -348,8 +347,8 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
             batch = sample_batch(state, k_batch, update_hyper)
             update_actor = True if delay == 1 else (i * u_per_it + u) % delay == 0
             params, opt, diag = sac_update(params, opt, batch, k_loss, update_hyper, agent,
-                                           target_entropy, config.max_grad_norm, update_actor,
-                                           config.crossq, config.distill_filter)
+                                           config.max_grad_norm, update_actor, config.crossq,
+                                           config.distill_filter)
             return (params, opt), diag
 
         (params, opt), diag = jax.lax.scan(update, (state.params, state.opt),

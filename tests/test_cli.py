@@ -65,6 +65,8 @@ CASES = [  # (argv, text the message must contain)
     (["--sweep", "num_envs=4,8"], "'num_envs'"),
     (["--sweep", "lr=0.1,fast"], "lr=0.1,fast"),
     (["--sweep", "lr=0.001,-1"], "lr = -1.0"),
+    (["--sweep", "target_entropy_per_dim=-1,0.7"], "target_entropy_per_dim = 0.7 must be finite"),
+    (["--set", "target_entropy_per_dim=NaN"], "target_entropy_per_dim = nan must be finite"),
     (["--env", "privileged=geodesic"], "must be a list of names"),
     (["--set", 'quick_compile=["init","prefill"]'], "out of init, chunk, evaluation"),
     (["--set", "quick_compile=init"], "quick_compile = 'init' must be a list"),

@@ -295,7 +295,7 @@ def test_crossq_update_targets_the_joint_batch_and_keeps_no_target_critics():
              "reward": jax.random.normal(k[2], (n,)), "next_obs": jax.random.normal(k[3], (n, obs_size)),
              "terminated": jnp.asarray(np.tile([0.0, 1.0], n // 2)), "truncated": jnp.zeros(n)}
     key = jax.random.PRNGKey(2)
-    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -2.0, crossq=True))
+    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, crossq=True))
     new, _, diag = update(params, opt, batch, key)
     # the loss of the joint forward, its second half the (stopped) bootstrap
     k_next, _ = jax.random.split(key)

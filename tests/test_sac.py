@@ -49,6 +49,24 @@ def test_bandit_learns_the_optimal_action(bandit_run):
                                          config.buffer_size)
 
 
+def test_the_temperature_follows_each_swept_target_entropy():
+    """The temperature moves towards the target entropy ``target_entropy_per_dim * dim(A)`` from
+    either side: two targets vmapped in one compile, one below the fresh policy's entropy (about
+    0.25 here: the temperature falls and the policy narrows, still on its way after these 2000
+    iterations) and one above it (the temperature rises and holds the entropy at 0.6)."""
+    config = make_config(**CONFIG)
+    per_dim = jnp.array([-1.0, 0.3])
+    hyper = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, per_dim.shape), config.hyper())
+    hyper = hyper._replace(target_entropy_per_dim=per_dim)
+    train = jax.jit(jax.vmap(make_train(config, BANDIT)))
+    state, metrics = train(jax.random.split(jax.random.PRNGKey(3), 2), hyper)
+    entropy = np.asarray(metrics["entropy"])
+    alpha = np.exp(np.asarray(state.params.log_alpha))
+    assert alpha[0] < config.init_alpha < alpha[1]
+    assert entropy[0, -1] < entropy[0, 0] - 0.5 and entropy[0, -1] > -2.0
+    np.testing.assert_allclose(entropy[1, -1], 0.6, atol=0.15)
+
+
 def test_bandit_critic_learns_the_reward(bandit_run):
     _, (state, _) = bandit_run
     # Q(s, a*) = r(a*) = 0 exactly in expectation; both twins, and the Polyak targets too.
@@ -142,7 +160,7 @@ def sac_setup():
             lambda x: x * 1.3 + 0.05, params.target_critic)), opt
 
     params, opt = init(jax.random.PRNGKey(0))
-    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent, -float(ACT)))
+    update = jax.jit(lambda p, o, b, k: sac_update(p, o, b, k, hyper, agent))
     return params, opt, update, hyper, agent
 
 
@@ -244,7 +262,7 @@ def test_nstep_target_discounts_the_bootstrap_by_gamma_to_the_steps(sac_setup):
 @pytest.fixture(scope="module")
 def gated_update(sac_setup):
     _, _, _, hyper, agent = sac_setup
-    return jax.jit(lambda p, o, b, k, flag: sac_update(p, o, b, k, hyper, agent, -float(ACT),
+    return jax.jit(lambda p, o, b, k, flag: sac_update(p, o, b, k, hyper, agent,
                                                        update_actor=flag))
 
 
