@@ -29,7 +29,8 @@ after every chunk:
   it, so this cell trains what collision -30 trains and evaluates another policy), beside
   collision -30 measured again (a cell of its own, so that each row has its session); and the
   temperature's target entropy at -2 and -0.5 per action dimension instead of SAC's -1
-  (``target_entropy_per_dim``: a narrower and a wider policy while training).
+  (``target_entropy_per_dim``: a narrower and a wider policy while training), beside collision
+  -30 measured again in their session.
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -42,7 +43,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 64 cells, ~3 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 65 cells, ~3 h on 2 cores, one at a time
     python -m experiments.recipe --only proximity-400k-collision-50   # one variant's cells
 """
 from __future__ import annotations
@@ -156,7 +157,11 @@ VARIANTS = {
                                                ("total_steps", LONG_STEPS)),
                                             PATH_PROXIMITY + (("collision_reward", -30.0),)),
     # the temperature's target entropy (SAC's -1 per action dimension): a narrower and a wider
-    # policy in training
+    # policy in training, beside collision -30 measured again in their session
+    "proximity-400k-collision-30-again-27": ("the proximity preset, 400 k steps, collision -30, "
+                                             "measured again (session 27)", RECIPE
+                                             + (("total_steps", LONG_STEPS),),
+                                             PATH_PROXIMITY + (("collision_reward", -30.0),)),
     "proximity-400k-collision-30-entropy-2": ("the proximity preset, 400 k steps, collision -30, "
                                               "target entropy -2 per action dimension", RECIPE
                                               + (("target_entropy_per_dim", -2.0),
@@ -175,7 +180,8 @@ LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-or
                  "proximity-400k-collision-30", "proximity-400k-collision-50",
                  "proximity-400k-collision-30-wide", "proximity-400k-collision-30-batch512",
                  "proximity-400k-collision-30-again", "proximity-400k-collision-30-average",
-                 "proximity-400k-collision-30-entropy-2", "proximity-400k-collision-30-entropy-0.5")
+                 "proximity-400k-collision-30-again-27", "proximity-400k-collision-30-entropy-2",
+                 "proximity-400k-collision-30-entropy-0.5")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
              "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS},
