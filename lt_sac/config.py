@@ -19,7 +19,8 @@ from lt_sac.sac import Hyper
 ALGOS = ("sac", "l-sac") + TRANSFER_ALGOS
 LAYER_NORMS = ("none", "critic", "actor", "both")
 DISTILL_WHERE = ("everywhere", "movers")
-SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max", "distill", "target_entropy_per_dim")
+SWEEPABLE = ("lr", "gamma", "tau", "init_alpha", "w_min", "w_max", "distill",
+             "target_entropy_per_dim")
 PROGRAMS = ("init", "chunk", "evaluation")
 """The programs a run compiles (``lt_sac.sweep.Sweep``), which ``quick_compile`` can name."""
 

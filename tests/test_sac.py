@@ -51,9 +51,9 @@ def test_bandit_learns_the_optimal_action(bandit_run):
 
 def test_the_temperature_follows_each_swept_target_entropy():
     """The temperature moves towards the target entropy ``target_entropy_per_dim * dim(A)`` from
-    either side: two targets vmapped in one compile, one below the fresh policy's entropy (about
-    0.25 here: the temperature falls and the policy narrows, still on its way after these 2000
-    iterations) and one above it (the temperature rises and holds the entropy at 0.6)."""
+    either side: two targets vmapped in one compile, one below the policy's entropy in its first
+    chunk (about 0.25: the temperature falls and the policy narrows, still on its way after these
+    2000 iterations) and one above it (the temperature rises and holds the entropy at 0.6)."""
     config = make_config(**CONFIG)
     per_dim = jnp.array([-1.0, 0.3])
     hyper = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, per_dim.shape), config.hyper())
