@@ -128,7 +128,8 @@ def ours_update_cell(hidden: tuple, batch: int, updates: int, data: dict) -> Cel
             params, opt = c
             k_batch, k_loss = jax.random.split(k)
             b = replay_sample(buffer, k_batch, batch)
-            params, opt, diag = sac_update(params, opt, b, k_loss, hyper, agent, None)
+            params, opt, diag = sac_update(params, opt, b, k_loss, hyper, agent,
+                                           max_grad_norm=None)
             return (params, opt), diag
 
         (params, opt), diag = jax.lax.scan(update, (params, opt), jax.random.split(k_upd, updates))

@@ -81,9 +81,9 @@ class TrainConfig:
     init_alpha: float = 0.2  # [P]
     target_entropy_per_dim: float = -1.0
     """[P] the temperature's target entropy (nats) per action dimension: the target is this times
-    dim(A), SAC's -dim(A) at -1 (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and
-    Applications"). Below log 2 = 0.693, the entropy of a uniform action on [-1, 1], the most a
-    squashed policy can have."""
+    dim(A); at -1 it is the paper's -dim(A) (the target entropy of its Eq. (7), from Haarnoja et
+    al. 2018, "Soft Actor-Critic Algorithms and Applications"). Below log 2 = 0.693, the entropy
+    of a uniform action on [-1, 1], the most a squashed policy can have."""
     w_min: float = 0.0  # fusion clamp (transfer algorithms)
     w_max: float = 1.0
     distill: float = 0.2

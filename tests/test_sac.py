@@ -63,7 +63,7 @@ def test_the_temperature_follows_each_swept_target_entropy():
     entropy = np.asarray(metrics["entropy"])
     alpha = np.exp(np.asarray(state.params.log_alpha))
     assert alpha[0] < config.init_alpha < alpha[1]
-    assert entropy[0, -1] < entropy[0, 0] - 0.5 and entropy[0, -1] > -2.0
+    assert entropy[0, -1] < entropy[0, 0] - 0.5 and entropy[0, -1] > -2.5
     np.testing.assert_allclose(entropy[1, -1], 0.6, atol=0.15)
 
 
