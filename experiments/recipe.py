@@ -90,6 +90,10 @@ seen by the critics, the proximity penalty."""
 RECIPE = (("n_step", 3),)
 """The winning combination's learner options (with ``REWARD``'s env options): the ``recipe``
 preset of ``lt_sac.config``."""
+CAUTIOUS_ENV = PATH_PROXIMITY + (("collision_reward", -30.0),)
+"""The env of the ``cautious`` preset: ``proximity``'s with collision -30."""
+LONG = RECIPE + (("total_steps", LONG_STEPS),)
+"""The recipe's learner for ``LONG_STEPS``."""
 VARIANTS = {
     # name: (label, TrainConfig fields, env options)
     "fast": ("fast-v1 (baseline)", (), ()),
@@ -123,58 +127,45 @@ VARIANTS = {
                                             REWARD + GEODESIC + (("privileged", ("geodesic",)),)
                                             + PROXIMITY_WIDE),
     # where (f) levels off: the proximity preset for LONG_STEPS, alone and with one change
-    "proximity-400k": ("the proximity preset, 400 k steps", RECIPE
-                       + (("total_steps", LONG_STEPS),), PATH_PROXIMITY),
-    "proximity-400k-lr-decay": ("the proximity preset, 400 k steps, lr to 10%", RECIPE
-                                + (("lr_end", 0.1), ("total_steps", LONG_STEPS)), PATH_PROXIMITY),
+    "proximity-400k": ("the proximity preset, 400 k steps", LONG, PATH_PROXIMITY),
+    "proximity-400k-lr-decay": ("the proximity preset, 400 k steps, lr to 10%",
+                                LONG + (("lr_end", 0.1),), PATH_PROXIMITY),
     "proximity-400k-oracle-movers": ("the proximity preset, 400 k steps, the policy sees the "
-                                     "movers (oracle)", RECIPE + (("total_steps", LONG_STEPS),),
+                                     "movers (oracle)", LONG,
                                      PATH_PROXIMITY + (("oracle_inputs", ("movers",)),)),
-    "proximity-400k-collision-30": ("the proximity preset, 400 k steps, collision -30", RECIPE
-                                    + (("total_steps", LONG_STEPS),),
-                                    PATH_PROXIMITY + (("collision_reward", -30.0),)),
+    "proximity-400k-collision-30": ("the proximity preset, 400 k steps, collision -30", LONG,
+                                    CAUTIOUS_ENV),
     # what lifts (f) further on top of collision -30: a dearer collision, wider networks, a
     # larger batch
-    "proximity-400k-collision-50": ("the proximity preset, 400 k steps, collision -50", RECIPE
-                                    + (("total_steps", LONG_STEPS),),
+    "proximity-400k-collision-50": ("the proximity preset, 400 k steps, collision -50", LONG,
                                     PATH_PROXIMITY + (("collision_reward", -50.0),)),
     "proximity-400k-collision-30-wide": ("the proximity preset, 400 k steps, collision -30, "
-                                         "128 x 2 networks", RECIPE + (("hidden", (128, 128)),
-                                         ("total_steps", LONG_STEPS)),
-                                         PATH_PROXIMITY + (("collision_reward", -30.0),)),
+                                         "128 x 2 networks", LONG + (("hidden", (128, 128)),),
+                                         CAUTIOUS_ENV),
     "proximity-400k-collision-30-batch512": ("the proximity preset, 400 k steps, collision -30, "
-                                             "batch 512", RECIPE + (("batch_size", 512),
-                                             ("total_steps", LONG_STEPS)),
-                                             PATH_PROXIMITY + (("collision_reward", -30.0),)),
+                                             "batch 512", LONG + (("batch_size", 512),),
+                                             CAUTIOUS_ENV),
     # collision -30 measured again beside the next cell, and what acts at evaluation: the running
     # average of the actor's parameters instead of the last
     "proximity-400k-collision-30-again": ("the proximity preset, 400 k steps, collision -30, "
-                                          "measured again", RECIPE + (("total_steps", LONG_STEPS),),
-                                          PATH_PROXIMITY + (("collision_reward", -30.0),)),
+                                          "measured again", LONG, CAUTIOUS_ENV),
     "proximity-400k-collision-30-average": ("the proximity preset, 400 k steps, collision -30, the "
-                                            "actor's running average acting (0.999)", RECIPE
-                                            + (("policy_average", 0.999),
-                                               ("total_steps", LONG_STEPS)),
-                                            PATH_PROXIMITY + (("collision_reward", -30.0),)),
+                                            "actor's running average acting (0.999)",
+                                            LONG + (("policy_average", 0.999),), CAUTIOUS_ENV),
     # the temperature's target entropy (SAC's -1 per action dimension): a narrower and a wider
     # policy in training, beside collision -30 measured again in their session
     "proximity-400k-collision-30-again-27": ("the proximity preset, 400 k steps, collision -30, "
-                                             "measured again (session 27)", RECIPE
-                                             + (("total_steps", LONG_STEPS),),
-                                             PATH_PROXIMITY + (("collision_reward", -30.0),)),
+                                             "measured again (session 27)", LONG, CAUTIOUS_ENV),
     "proximity-400k-collision-30-entropy-2": ("the proximity preset, 400 k steps, collision -30, "
-                                              "target entropy -2 per action dimension", RECIPE
-                                              + (("target_entropy_per_dim", -2.0),
-                                                 ("total_steps", LONG_STEPS)),
-                                              PATH_PROXIMITY + (("collision_reward", -30.0),)),
+                                              "target entropy -2 per action dimension",
+                                              LONG + (("target_entropy_per_dim", -2.0),),
+                                              CAUTIOUS_ENV),
     "proximity-400k-collision-30-entropy-0.5": ("the proximity preset, 400 k steps, collision "
                                                 "-30, target entropy -0.5 per action dimension",
-                                                RECIPE + (("target_entropy_per_dim", -0.5),
-                                                          ("total_steps", LONG_STEPS)),
-                                                PATH_PROXIMITY + (("collision_reward", -30.0),)),
+                                                LONG + (("target_entropy_per_dim", -0.5),),
+                                                CAUTIOUS_ENV),
     # and what collision -30, which lifted (f), does on (c) and (a)
-    "proximity-collision-30": ("the proximity preset, collision -30", RECIPE,
-                               PATH_PROXIMITY + (("collision_reward", -30.0),)),
+    "proximity-collision-30": ("the proximity preset, collision -30", RECIPE, CAUTIOUS_ENV),
 }
 LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers",
                  "proximity-400k-collision-30", "proximity-400k-collision-50",
