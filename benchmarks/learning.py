@@ -27,7 +27,7 @@ and ``--env OPTION=VALUE`` change every run's learner as in ``python -m lt_sac.t
 before the first run (``total_steps`` is 10^9 unless set: ``run_config``); ``--arenas f`` keeps
 the (c)/(f) groups to one arena):
 
-- (a), seeds 0, 1, 2 one at a time, each a ``--budget-a`` (360 s) run: the time / env steps /
+- (a), seeds 0, 1, 2 one at a time (``--first-seed`` N: N, N + 1, N + 2; likewise below), each a ``--budget-a`` (360 s) run: the time / env steps /
   updates at the first evaluation with success >= 0.9 and >= 0.95, and whether it held: the
   minimum eval success over the evaluations after that one (strict reading: with 100 trials a
   policy of true success 0.95 still scores below 0.9 in about one evaluation in ninety, one of 0.93
@@ -289,22 +289,24 @@ def plan(args) -> list:
     specs = []
     base = dict(eval_trials=args.eval_trials, set=args.set, env=args.env)
     if "a_seeds" in args.runs:
-        for s in range(args.seeds):
+        for s in range(args.first_seed, args.first_seed + args.seeds):
             specs.append(dict(base, name=f"a-{args.preset}-seed{s}", group="a_seeds", scenario="a",
                               preset=args.preset, seed=s, vmap_seeds=0, budget_s=args.budget_a,
                               chunk_iterations=args.fast_chunk))
     if "a_vmap" in args.runs:
         specs.append(dict(base, name=f"a-{args.preset}-vmap{args.vmap_seeds}", group="a_vmap",
-                          scenario="a", preset=args.preset, seed=0, vmap_seeds=args.vmap_seeds,
+                          scenario="a", preset=args.preset, seed=args.first_seed,
+                          vmap_seeds=args.vmap_seeds,
                           budget_s=args.budget_a, chunk_iterations=args.fast_chunk))
     if "cf" in args.runs:
         for sc in args.arenas:
             specs.append(dict(base, name=f"{sc}-{args.preset}-vmap{args.cf_seeds}", group="cf",
-                              scenario=sc, preset=args.preset, seed=0, vmap_seeds=args.cf_seeds,
+                              scenario=sc, preset=args.preset, seed=args.first_seed,
+                              vmap_seeds=args.cf_seeds,
                               budget_s=args.budget_cf, chunk_iterations=args.fast_chunk))
     if "cf_seeds" in args.runs:
         for sc in args.arenas:
-            for s in range(args.cf_seeds):
+            for s in range(args.first_seed, args.first_seed + args.cf_seeds):
                 specs.append(dict(base, name=f"{sc}-{args.preset}-seed{s}", group="cf_seeds",
                                   scenario=sc, preset=args.preset, seed=s, vmap_seeds=0,
                                   budget_s=args.budget_cf, chunk_iterations=args.fast_chunk))
@@ -423,6 +425,8 @@ def parse_args(argv=None):
     p.add_argument("--vmap-seeds", type=int, help=f"vmapped seeds on (a), default {FULL['vmap_seeds']}")
     p.add_argument("--cf-seeds", type=int, help=f"seeds on (c) and (f) (vmapped in cf, one process "
                                                 f"each in cf_seeds), default {FULL['cf_seeds']}")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="the first seed of every group but paper and transfer (default 0)")
     p.add_argument("--preset", default="recipe", help="learner of the (a), (c), (f) runs (default "
                                                       "recipe; cautious: the CLI's default)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -452,10 +456,10 @@ def parse_args(argv=None):
     bad = sorted(set(args.runs) - set(RUN_GROUPS))
     if bad:
         p.error(f"--runs: unknown group(s) {bad}; allowed: {', '.join(RUN_GROUPS)}")
-    if args.seeds < 0 or args.vmap_seeds < 2 or args.cf_seeds < 2 or args.eval_trials < 1 \
-            or args.source_episodes < 1:
-        p.error("--seeds must be >= 0, --vmap-seeds and --cf-seeds >= 2, --eval-trials and "
-                "--source-episodes >= 1")
+    if args.seeds < 0 or args.first_seed < 0 or args.vmap_seeds < 2 or args.cf_seeds < 2 \
+            or args.eval_trials < 1 or args.source_episodes < 1:
+        p.error("--seeds and --first-seed must be >= 0, --vmap-seeds and --cf-seeds >= 2, "
+                "--eval-trials and --source-episodes >= 1")
     args.arenas = tuple(a.strip() for a in args.arenas.split(",") if a.strip())
     if not args.arenas or set(args.arenas) - {"c", "f"}:
         p.error(f"--arenas {','.join(args.arenas)!r}: allowed c, f or c,f")

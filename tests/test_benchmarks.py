@@ -210,13 +210,17 @@ def test_learning_plans_a_transfer_run_per_target_with_its_source():
     assert all(s["budget_s"] == args.budget_cf for s in specs)
 
 
-def test_learning_plans_cf_seeds_one_process_each():
-    args = learning.parse_args(["--runs", "cf_seeds", "--cf-seeds", "2", "--budget-cf", "30"])
+@pytest.mark.parametrize("first", [0, 5])
+def test_learning_plans_cf_seeds_one_process_each(first):
+    args = learning.parse_args(["--runs", "cf_seeds,cf", "--cf-seeds", "2", "--budget-cf", "30",
+                                "--first-seed", str(first)])
     specs = learning.plan(args)
     assert [(s["scenario"], s["seed"], s["vmap_seeds"], s["group"]) for s in specs] == \
-        [("c", 0, 0, "cf_seeds"), ("c", 1, 0, "cf_seeds"), ("f", 0, 0, "cf_seeds"),
-         ("f", 1, 0, "cf_seeds")]
-    assert len({s["name"] for s in specs}) == 4 and all(s["budget_s"] == 30 for s in specs)
+        [("c", first, 2, "cf"), ("f", first, 2, "cf"), ("c", first, 0, "cf_seeds"),
+         ("c", first + 1, 0, "cf_seeds"), ("f", first, 0, "cf_seeds"),
+         ("f", first + 1, 0, "cf_seeds")]
+    assert len({s["name"] for s in specs}) == 6 and all(s["budget_s"] == 30 for s in specs)
+    assert [learning.run_config(s).seed for s in specs] == [s["seed"] for s in specs]
 
 
 def test_learning_targets_read_transfer_runs_apart_from_the_scratch_runs():
@@ -241,10 +245,11 @@ def test_learning_targets_read_transfer_runs_apart_from_the_scratch_runs():
     assert "(f) s to 0.95, compile included" not in by_name  # no scratch run on (f)
 
 
-def test_learning_refuses_bad_source_episodes(capsys):
+@pytest.mark.parametrize("flag, value", [("--source-episodes", "0"), ("--first-seed", "-1")])
+def test_learning_refuses_bad_counts(flag, value, capsys):
     with pytest.raises(SystemExit) as exc:
-        learning.parse_args(["--source-episodes", "0"])
-    assert exc.value.code == 2 and "--source-episodes" in capsys.readouterr().err
+        learning.parse_args([flag, value])
+    assert exc.value.code == 2 and flag in capsys.readouterr().err
 
 
 def test_learning_carries_set_and_env_to_every_run_of_the_arenas_asked():
