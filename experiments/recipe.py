@@ -30,7 +30,8 @@ after every chunk:
   collision -30 measured again (a cell of its own, so that each row has its session); and the
   temperature's target entropy at -2 and -0.5 per action dimension instead of SAC's -1
   (``target_entropy_per_dim``: a narrower and a wider policy while training), beside collision
-  -30 measured again in their session.
+  -30 measured again in their session; and gamma 0.98 (a horizon of about 50 steps instead of
+  100), beside collision -30 measured again.
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -164,6 +165,13 @@ VARIANTS = {
                                                 "-30, target entropy -0.5 per action dimension",
                                                 LONG + (("target_entropy_per_dim", -0.5),),
                                                 CAUTIOUS_ENV),
+    # the discount: a 50-step horizon (gamma 0.98) instead of 100, beside collision -30 measured
+    # again in its session
+    "proximity-400k-collision-30-again-28": ("the proximity preset, 400 k steps, collision -30, "
+                                             "measured again (session 28)", LONG, CAUTIOUS_ENV),
+    "proximity-400k-collision-30-gamma-0.98": ("the proximity preset, 400 k steps, collision -30, "
+                                               "gamma 0.98",
+                                               LONG + (("gamma", 0.98),), CAUTIOUS_ENV),
     # and what collision -30, which lifted (f), does on (c) and (a)
     "proximity-collision-30": ("the proximity preset, collision -30", RECIPE, CAUTIOUS_ENV),
 }
@@ -172,7 +180,8 @@ LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-or
                  "proximity-400k-collision-30-wide", "proximity-400k-collision-30-batch512",
                  "proximity-400k-collision-30-again", "proximity-400k-collision-30-average",
                  "proximity-400k-collision-30-again-27", "proximity-400k-collision-30-entropy-2",
-                 "proximity-400k-collision-30-entropy-0.5")
+                 "proximity-400k-collision-30-entropy-0.5", "proximity-400k-collision-30-again-28",
+                 "proximity-400k-collision-30-gamma-0.98")
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
              "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS},
