@@ -27,12 +27,12 @@ and ``--env OPTION=VALUE`` change every run's learner as in ``python -m lt_sac.t
 before the first run (``total_steps`` is 10^9 unless set: ``run_config``); ``--arenas f`` keeps
 the (c)/(f) groups to one arena):
 
-- (a), seeds 0, 1, 2 one at a time (``--first-seed`` N: N, N + 1, N + 2; likewise below), each a ``--budget-a`` (360 s) run: the time / env steps /
-  updates at the first evaluation with success >= 0.9 and >= 0.95, and whether it held: the
-  minimum eval success over the evaluations after that one (strict reading: with 100 trials a
-  policy of true success 0.95 still scores below 0.9 in about one evaluation in ninety, one of 0.93
-  in one of eleven), the success pooled over all of them (thousands of trials), and the minimum
-  over the evaluations after the first minute.
+- (a), seeds 0, 1, 2 one at a time (``--first-seed`` N: N, N + 1, N + 2; likewise below), each a
+  ``--budget-a`` (360 s) run: the time / env steps / updates at the first evaluation with success
+  >= 0.9 and >= 0.95, and whether it held: the minimum eval success over the evaluations after that
+  one (strict reading: with 100 trials a policy of true success 0.95 still scores below 0.9 in
+  about one evaluation in ninety, one of 0.93 in one of eleven), the success pooled over all of
+  them (thousands of trials), and the minimum over the evaluations after the first minute.
 - (a), 8 seeds vmapped in one compile (a sweep of 8 runs, as ``--seeds 8``), one ``--budget-a``
   run: the same per seed (wall-clock of the shared run), and when all 8 had reached 0.9.
 - (c) and (f), seeds 0-4 vmapped in one compile, a ``--budget-cf`` (120 s) run each: per seed the
@@ -296,14 +296,14 @@ def plan(args) -> list:
     if "a_vmap" in args.runs:
         specs.append(dict(base, name=f"a-{args.preset}-vmap{args.vmap_seeds}", group="a_vmap",
                           scenario="a", preset=args.preset, seed=args.first_seed,
-                          vmap_seeds=args.vmap_seeds,
-                          budget_s=args.budget_a, chunk_iterations=args.fast_chunk))
+                          vmap_seeds=args.vmap_seeds, budget_s=args.budget_a,
+                          chunk_iterations=args.fast_chunk))
     if "cf" in args.runs:
         for sc in args.arenas:
             specs.append(dict(base, name=f"{sc}-{args.preset}-vmap{args.cf_seeds}", group="cf",
                               scenario=sc, preset=args.preset, seed=args.first_seed,
-                              vmap_seeds=args.cf_seeds,
-                              budget_s=args.budget_cf, chunk_iterations=args.fast_chunk))
+                              vmap_seeds=args.cf_seeds, budget_s=args.budget_cf,
+                              chunk_iterations=args.fast_chunk))
     if "cf_seeds" in args.runs:
         for sc in args.arenas:
             for s in range(args.first_seed, args.first_seed + args.cf_seeds):
