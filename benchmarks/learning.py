@@ -27,7 +27,8 @@ and ``--env OPTION=VALUE`` change every run's learner as in ``python -m lt_sac.t
 before the first run (``total_steps`` is 10^9 unless set: ``run_config``); ``--arenas f`` keeps
 the (c)/(f) groups to one arena):
 
-- (a), seeds 0, 1, 2 one at a time (``--first-seed`` N: N, N + 1, N + 2; likewise below), each a
+- (a), seeds 0, 1, 2 one at a time (``--first-seed`` N: N, N + 1, N + 2; likewise for the
+  vmapped (a) seeds and the (c)/(f) seeds below, not for ``paper`` and ``transfer``), each a
   ``--budget-a`` (360 s) run: the time / env steps / updates at the first evaluation with success
   >= 0.9 and >= 0.95, and whether it held: the minimum eval success over the evaluations after that
   one (strict reading: with 100 trials a policy of true success 0.95 still scores below 0.9 in
@@ -456,10 +457,13 @@ def parse_args(argv=None):
     bad = sorted(set(args.runs) - set(RUN_GROUPS))
     if bad:
         p.error(f"--runs: unknown group(s) {bad}; allowed: {', '.join(RUN_GROUPS)}")
-    if args.seeds < 0 or args.first_seed < 0 or args.vmap_seeds < 2 or args.cf_seeds < 2 \
-            or args.eval_trials < 1 or args.source_episodes < 1:
-        p.error("--seeds and --first-seed must be >= 0, --vmap-seeds and --cf-seeds >= 2, "
-                "--eval-trials and --source-episodes >= 1")
+    for flag, value, least in (("--seeds", args.seeds, 0), ("--first-seed", args.first_seed, 0),
+                               ("--vmap-seeds", args.vmap_seeds, 2),
+                               ("--cf-seeds", args.cf_seeds, 2),
+                               ("--eval-trials", args.eval_trials, 1),
+                               ("--source-episodes", args.source_episodes, 1)):
+        if value < least:
+            p.error(f"{flag} {value} must be >= {least}")
     args.arenas = tuple(a.strip() for a in args.arenas.split(",") if a.strip())
     if not args.arenas or set(args.arenas) - {"c", "f"}:
         p.error(f"--arenas {','.join(args.arenas)!r}: allowed c, f or c,f")

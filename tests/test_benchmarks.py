@@ -223,6 +223,14 @@ def test_learning_plans_cf_seeds_one_process_each(first):
     assert [learning.run_config(s).seed for s in specs] == [s["seed"] for s in specs]
 
 
+def test_learning_first_seed_moves_the_a_runs_but_not_paper_or_transfer():
+    args = learning.parse_args(["--runs", "a_seeds,a_vmap,paper,transfer", "--seeds", "2",
+                                "--first-seed", "3"])
+    assert [(s["group"], s["seed"]) for s in learning.plan(args)] == \
+        [("a_seeds", 3), ("a_seeds", 4), ("a_vmap", 3), ("paper", 0), ("transfer", 0),
+         ("transfer", 0)]
+
+
 def test_learning_targets_read_transfer_runs_apart_from_the_scratch_runs():
     def run(group, scenario, seeds):
         return dict(spec=dict(group=group, scenario=scenario, name=f"{scenario}-{group}"),
@@ -245,11 +253,12 @@ def test_learning_targets_read_transfer_runs_apart_from_the_scratch_runs():
     assert "(f) s to 0.95, compile included" not in by_name  # no scratch run on (f)
 
 
-@pytest.mark.parametrize("flag, value", [("--source-episodes", "0"), ("--first-seed", "-1")])
-def test_learning_refuses_bad_counts(flag, value, capsys):
+@pytest.mark.parametrize("flag, value, least", [("--source-episodes", 0, 1), ("--first-seed", -1, 0),
+                                               ("--cf-seeds", 1, 2)])
+def test_learning_refuses_bad_counts(flag, value, least, capsys):
     with pytest.raises(SystemExit) as exc:
-        learning.parse_args([flag, value])
-    assert exc.value.code == 2 and flag in capsys.readouterr().err
+        learning.parse_args([flag, str(value)])
+    assert exc.value.code == 2 and f"{flag} {value} must be >= {least}" in capsys.readouterr().err
 
 
 def test_learning_carries_set_and_env_to_every_run_of_the_arenas_asked():
