@@ -44,7 +44,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 65 cells, ~3 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 67 cells, ~3 h on 2 cores, one at a time
     python -m experiments.recipe --only proximity-400k-collision-50   # one variant's cells
 """
 from __future__ import annotations
@@ -175,13 +175,8 @@ VARIANTS = {
     # and what collision -30, which lifted (f), does on (c) and (a)
     "proximity-collision-30": ("the proximity preset, collision -30", RECIPE, CAUTIOUS_ENV),
 }
-LONG_VARIANTS = ("proximity-400k", "proximity-400k-lr-decay", "proximity-400k-oracle-movers",
-                 "proximity-400k-collision-30", "proximity-400k-collision-50",
-                 "proximity-400k-collision-30-wide", "proximity-400k-collision-30-batch512",
-                 "proximity-400k-collision-30-again", "proximity-400k-collision-30-average",
-                 "proximity-400k-collision-30-again-27", "proximity-400k-collision-30-entropy-2",
-                 "proximity-400k-collision-30-entropy-0.5", "proximity-400k-collision-30-again-28",
-                 "proximity-400k-collision-30-gamma-0.98")
+LONG_VARIANTS = tuple(name for name in VARIANTS if name.startswith("proximity-400k"))
+"""The variants run for ``LONG_STEPS``, on (f) only."""
 ARENAS_OF = {"best-geodesic-critic-movers": ("f",), "best-geodesic-critic-history2": ("f",),
              "best-geodesic-critic-proximity": ("c", "f", "a"),
              "best-geodesic-critic-proximity-wide": ("f",), **{n: ("f",) for n in LONG_VARIANTS},
