@@ -133,6 +133,13 @@ class TrainConfig:
     n_step: int = 1
     """[O] Rewards summed per critic target, episode ends respected (``lt_sac.nstep``; FastTD3
     uses 3); 1: one-step TD. Needs ``buffer_size`` a multiple of ``num_envs``."""
+    priority_alpha: float = 0.0
+    """[O] Prioritised replay (``lt_sac.priority``; Schaul et al., 2016, use 0.6): each row is
+    drawn in proportion to its last |TD error| to this power; 0: uniform replay (the paper's).
+    Static (it sets which sampler is compiled and how priorities are stored)."""
+    priority_beta: float = 0.4
+    """[O] The importance weights' exponent in the critics' loss with ``priority_alpha`` > 0 (0: no
+    correction, 1: the full one; Schaul et al. anneal it from 0.4 to 1, here it is constant)."""
     actor_every: int = 1
     """[O] Critic updates per actor and temperature update (TD3 delays the policy by 2); must
     divide ``chunk_iterations * updates_per_iteration``."""
@@ -251,8 +258,8 @@ class TrainConfig:
         self._check_recipe()
 
     def _check_recipe(self) -> None:
-        """Validate the learner options (layer_norm, obs_norm, n_step, actor_every, crossq,
-        policy_average, curriculum)."""
+        """Validate the learner options (layer_norm, obs_norm, n_step, priority_alpha,
+        priority_beta, actor_every, crossq, policy_average, curriculum)."""
         if self.layer_norm not in LAYER_NORMS:
             raise ValueError(f"layer_norm = {self.layer_norm!r} is unknown; allowed: "
                              f"{', '.join(LAYER_NORMS)}")
@@ -269,6 +276,11 @@ class TrainConfig:
                 raise ValueError(f"n_step = {self.n_step} needs learning_starts >= n_step * "
                                  f"num_envs = {self.n_step * self.num_envs} (a full window before "
                                  f"the first update); got {self.learning_starts}")
+        if not (isinstance(self.priority_alpha, (int, float)) and self.priority_alpha >= 0):
+            raise ValueError(f"priority_alpha = {self.priority_alpha!r} must be a number >= 0 "
+                             f"(0: uniform replay)")
+        if not (isinstance(self.priority_beta, (int, float)) and 0 <= self.priority_beta <= 1):
+            raise ValueError(f"priority_beta = {self.priority_beta!r} must be in [0, 1]")
         if (self.chunk_iterations * self.updates_per_iteration) % self.actor_every:
             raise ValueError(f"actor_every = {self.actor_every} must divide chunk_iterations * "
                              f"updates_per_iteration = "

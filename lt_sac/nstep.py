@@ -39,8 +39,13 @@ def window_rows(buffer: ReplayBuffer, key: jax.Array, batch_size: int, n: int,
     each starting ``n - 1`` or more iterations before the newest."""
     span = (n - 1) * num_envs
     age = span + jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size - span, 1))
-    start = jnp.mod(buffer.index - 1 - age, buffer.capacity)
-    return jnp.mod(start[:, None] + num_envs * jnp.arange(n), buffer.capacity)
+    return windows(jnp.mod(buffer.index - 1 - age, buffer.capacity), n, num_envs, buffer.capacity)
+
+
+def windows(start: jnp.ndarray, n: int, num_envs: int, capacity: int) -> jnp.ndarray:
+    """Rows (B, n) of the windows of ``n`` consecutive transitions of one env starting at the rows
+    ``start`` (B,)."""
+    return jnp.mod(start[:, None] + num_envs * jnp.arange(n), capacity)
 
 
 def nstep_batch(data: dict, rows: jnp.ndarray, gamma: jnp.ndarray) -> dict:

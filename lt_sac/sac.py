@@ -9,7 +9,8 @@ Per update, on a batch ``(s, a, r, s', terminated, truncated)`` (and, for n-step
   ``a' ~ pi(.|s')`` (``steps = 1`` when the batch has none), loss ``sum_i mean (Q_i(s, a) - y)^2``.
   A timeout is not terminal (no cut of the bootstrap); the one transition per timeout whose ``s'``
   is already the next episode's first observation (auto-reset) is left out of the critic loss, as
-  brax's SAC does.
+  brax's SAC does. A prioritised replay's batch (``lt_sac.priority``) carries ``weight``, each
+  row's importance weight, which scales that row's squared errors.
 - actor: ``mean(alpha log pi(a_new|s) - min_i Q_i(s, a))`` with ``a`` the executed action (for
   plain SAC ``a = a_new``), on the critics just updated.
 - temperature: ``-log_alpha * mean(log pi(a_new|s) + target_entropy)``, target entropy
@@ -213,8 +214,11 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
     ``batch`` holds ``obs``, ``action``, ``reward``, ``next_obs``, ``terminated``, ``truncated``
     (and optionally ``steps``; ``state`` / ``next_state``: privileged features that the critics
     see after the observation, ``critic_input``, and the actor never does; ``teach``: 0/1 per
-    row, where a teacher's distillation term applies) with leading axis B. Returns new params,
-    optimiser state and a dict of scalar diagnostics."""
+    row, where a teacher's distillation term applies; ``weight``: each row's importance weight
+    in the critics' loss, from a prioritised replay, ``lt_sac.priority``) with leading axis B.
+    Returns new params, optimiser state and a dict of scalar diagnostics, with ``weight`` also
+    ``abs_td`` (B,): each row's |Q_i(s, a) - y| averaged over the twins, 0 on a dropped timeout
+    row, the errors the replay's priorities are set from."""
     k_next, k_actor = jax.random.split(key)
     alpha = jnp.exp(params.log_alpha)
 
@@ -237,10 +241,12 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
             q, y = both[:, :keep.shape[0]], soft_target(both[:, keep.shape[0]:])
         else:
             q, y, moved = critic_apply(c, seen, batch["action"]), target, None
-        err = jnp.sum(jnp.square(q - y[None]), axis=0)
-        return jnp.sum(keep * err) / jnp.maximum(jnp.sum(keep), 1.0), (jnp.mean(q), moved)
+        err = jnp.sum(jnp.square(q - y[None]), axis=0) * batch.get("weight", 1.0)
+        abs_td = keep * jnp.mean(jnp.abs(q - y[None]), axis=0)
+        return jnp.sum(keep * err) / jnp.maximum(jnp.sum(keep), 1.0), (jnp.mean(q), moved, abs_td)
 
-    (c_loss, (q_mean, moved)), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(params.critic)
+    (c_loss, (q_mean, moved, abs_td)), c_grads = jax.value_and_grad(
+        critic_loss, has_aux=True)(params.critic)
     if agent.critic_trainable is not None:
         c_grads = jax.tree_util.tree_map(lambda g, m: g * m, c_grads, agent.critic_trainable)
     critic, critic_opt = adam_update(c_grads, opt.critic, params.critic, hyper.lr,
@@ -290,5 +296,7 @@ def sac_update(params: SACParams, opt: SACOptState, batch: dict, key: jax.Array,
     target_critic = critic if crossq else jax.tree_util.tree_map(
         lambda t, c: hyper.tau * c + (1 - hyper.tau) * t, params.target_critic, critic)
     diagnostics = {"critic_loss": c_loss, "alpha": alpha, "q": q_mean, **actor_diagnostics}
+    if "weight" in batch:
+        diagnostics["abs_td"] = abs_td
     return (SACParams(actor, critic, target_critic, log_alpha),
             SACOptState(actor_opt, critic_opt, alpha_opt), diagnostics)

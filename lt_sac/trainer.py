@@ -16,7 +16,10 @@ input itself: the buffer holds raw observations, each update replays them with t
 statistics (the target critics' copy follows through the Polyak average, equal up to rounding),
 and the evaluation (``agent.act`` on ``policy_params``) uses the statistics as they were last
 written, never updating them; ``n_step`` returns sampled by ``lt_sac.nstep``;
-``crossq``: CrossQ's critics and targets (``lt_sac.sac``); ``actor_every``: the actor and
+``crossq``: CrossQ's critics and targets (``lt_sac.sac``); ``priority_alpha``: a prioritised
+replay (``lt_sac.priority``) whose priorities ``TrainState.priorities`` are written with every
+insert and set from every batch's errors after its update (chunk metric ``priority_td``, their
+mean); ``actor_every``: the actor and
 temperature step on every k-th update of a chunk (its position in
 the chunk is not batched under ``vmap``, so ``lax.cond`` stays a branch and the skipped steps cost
 nothing); ``curriculum``: per-layout counts in ``TrainState.scene_counts``, credited after every
@@ -57,14 +60,15 @@ from lt_sac.curriculum import SceneCounts, init_counts, scene_probabilities, upd
 from lt_sac.fusion import TRANSFER_ALGOS, Pretrained, check_compatible, transfer_agent
 from lt_sac.nn import with_input_norm
 from lt_sac.normalize import RunningStats, init_stats, update_stats
-from lt_sac.nstep import nstep_sample
+from lt_sac.nstep import nstep_batch, nstep_sample, windows
+from lt_sac.priority import priority_init, priority_insert, priority_sample, priority_update
 from lt_sac.runfolder import load_pretrained, with_source
 from lt_sac.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
 from lt_sac.sac import (ACTOR_DIAGNOSTICS, DISTILL_KEYS, Agent, Hyper, SACOptState, SACParams,
                         gaussian_agent, sac_init, sac_update, with_obs_stats)
 
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q", "entropy")
-MEAN_KEYS = LOSS_KEYS + ("fusion_w_mean", "fusion_w_std") + DISTILL_KEYS
+MEAN_KEYS = LOSS_KEYS + ("fusion_w_mean", "fusion_w_std", "priority_td") + DISTILL_KEYS
 """Chunk metrics averaged over iterations (the others are summed)."""
 ACTOR_KEYS = ACTOR_DIAGNOSTICS + DISTILL_KEYS
 """Diagnostics of the actor step: NaN on updates that skip it (``actor_every``), averaged over
@@ -85,6 +89,8 @@ class TrainState(NamedTuple):
     # networks hold copies as their first layer's ``input_norm`` (``sac.with_obs_stats``)
     scene_counts: Optional[SceneCounts] = None  # per-layout counts of the curriculum
     actor_average: Optional[Any] = None  # running average of params.actor (policy_average)
+    priorities: Optional[jnp.ndarray] = None  # (buffer_size,) of a prioritised replay
+    # (priority_alpha > 0; lt_sac.priority), already raised to alpha
 
 
 def policy_params(state: TrainState) -> Any:
@@ -268,16 +274,31 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         stats = update_stats(state.obs_stats, state.env_state.obs)
         return state._replace(obs_stats=stats, params=with_obs_stats(state.params, stats))
 
-    def sample_batch(state: TrainState, key: jax.Array, hyper: Hyper) -> dict:
+    def sample_batch(state: TrainState, priorities: Optional[jnp.ndarray], key: jax.Array,
+                     hyper: Hyper) -> tuple[dict, Optional[jnp.ndarray]]:
+        """A batch and, from a prioritised replay, the rows (B,) it starts at (its ``weight``
+        the rows' importance weights)."""
+        buffer, size = state.buffer, config.batch_size
+        if priorities is None:
+            if config.n_step == 1:
+                return replay_sample(buffer, key, size), None
+            return nstep_sample(buffer, key, size, config.n_step, n, hyper.gamma), None
+        rows, weight = priority_sample(priorities, buffer, key, size, config.priority_beta,
+                                       (config.n_step - 1) * n)
         if config.n_step == 1:
-            return replay_sample(state.buffer, key, config.batch_size)
-        return nstep_sample(state.buffer, key, config.batch_size, config.n_step, n, hyper.gamma)
+            batch = jax.tree_util.tree_map(lambda d: d[rows], buffer.data)
+        else:
+            batch = nstep_batch(buffer.data, windows(rows, config.n_step, n, buffer.capacity),
+                                hyper.gamma)
+        return {**batch, "weight": weight}, rows
 
     def env_step(state: TrainState, action) -> tuple[TrainState, dict, dict]:
         next_env = step_envs(state.env_state, action)
         returns = state.episode_return + next_env.reward
         stats = _episode_stats(next_env, returns)
         transition = _transition(state.env_state, action, next_env, teach_batch)
+        if state.priorities is not None:
+            state = state._replace(priorities=priority_insert(state.priorities, state.buffer.index, n))
         state = state._replace(env_state=next_env, buffer=replay_insert(state.buffer, transition),
                                episode_return=jnp.where(next_env.done > 0, 0.0, returns))
         return with_curriculum(state), transition, stats
@@ -309,8 +330,9 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         first = jax.tree_util.tree_map(lambda x: x[0], env_state)
         example = _transition(first, jnp.zeros(action_size), first, teach)
         counts = init_counts(n_scenes) if config.curriculum != "uniform" else None
+        priorities = priority_init(config.buffer_size) if config.priority_alpha > 0 else None
         state = TrainState(params, opt, env_state, jnp.zeros(n), replay_init(example, config.buffer_size),
-                           key, jnp.zeros((), jnp.int32), stats, counts)
+                           key, jnp.zeros((), jnp.int32), stats, counts, priorities=priorities)
 
         def prefill(state, k):
             action = jax.random.uniform(k, (n, action_size), minval=-1.0, maxval=1.0)
@@ -341,24 +363,29 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
             stats.update(fusion_w_mean=jnp.mean(w), fusion_w_std=jnp.std(w))
 
         def update(carry, xs):
-            params, opt = carry
+            params, opt, priorities = carry
             k, u = xs
             k_batch, k_loss = jax.random.split(k)
-            batch = sample_batch(state, k_batch, update_hyper)
+            batch, rows = sample_batch(state, priorities, k_batch, update_hyper)
             update_actor = True if delay == 1 else (i * u_per_it + u) % delay == 0
             params, opt, diag = sac_update(params, opt, batch, k_loss, update_hyper, agent,
                                            config.max_grad_norm, update_actor, config.crossq,
                                            config.distill_filter)
-            return (params, opt), diag
+            if priorities is not None:
+                abs_td = diag.pop("abs_td")
+                priorities = priority_update(priorities, rows, abs_td, config.priority_alpha)
+                diag["priority_td"] = jnp.mean(abs_td)
+            return (params, opt, priorities), diag
 
-        (params, opt), diag = jax.lax.scan(update, (state.params, state.opt),
-                                           (jax.random.split(k_upd, u_per_it), jnp.arange(u_per_it)))
+        (params, opt, priorities), diag = jax.lax.scan(
+            update, (state.params, state.opt, state.priorities),
+            (jax.random.split(k_upd, u_per_it), jnp.arange(u_per_it)))
         stats.update({k: mean(k, v) for k, v in diag.items()})
         average = state.actor_average
         if average is not None:
             average = moving_average(average, params.actor, config.policy_average)
         return state._replace(params=params, opt=opt, iteration=state.iteration + 1,
-                              actor_average=average), stats
+                              actor_average=average, priorities=priorities), stats
 
     def chunk(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
         state, stats = jax.lax.scan(lambda s, i: iteration(s, i, hyper), state,

@@ -1,0 +1,135 @@
+"""Prioritised replay: the draw follows the priorities over the eligible rows only (wrap-around and
+n-step windows included), the importance weights are ``(min p / p)^beta``, a new row gets the
+largest priority, and in the trainer the priorities are written with every insert and set from
+the replayed rows' TD errors; a short run with it learns the bandit."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lt_sac.config import make_config
+from lt_sac.priority import (EPSILON, eligible, priority_init, priority_insert, priority_sample,
+                             priority_update)
+from lt_sac.replay import replay_init, replay_insert
+from lt_sac.policy import deterministic_action
+from lt_sac.sac import critic_apply
+from lt_sac.trainer import make_train, make_trainer
+from conftest import Bandit
+from test_nstep import EXPECTED, G, Schedule
+
+CAPACITY = 12
+
+
+def _buffer(written: int):
+    """A buffer of ``CAPACITY`` rows after ``written`` one-row inserts (row r holds the number of
+    its insert)."""
+    buffer = replay_init({"i": jnp.zeros((), jnp.int32)}, CAPACITY)
+    for i in range(written):
+        buffer = replay_insert(buffer, {"i": jnp.array([i], jnp.int32)})
+    return buffer
+
+
+@pytest.mark.parametrize("written, span", [(7, 0), (7, 3), (20, 0), (20, 4)])
+def test_draws_follow_the_priorities_over_the_eligible_rows(written, span):
+    """Frequencies of 200,000 draws against ``p_r / sum p`` over the written rows with ``span``
+    newer ones after them (a binomial's 5 standard deviations); no other row is ever drawn."""
+    buffer = _buffer(written)
+    priorities = jnp.asarray(np.linspace(0.2, 3.0, CAPACITY), jnp.float32)
+    age = (int(buffer.index) - 1 - np.arange(CAPACITY)) % CAPACITY
+    allowed = (age >= span) & (age < min(written, CAPACITY))
+    np.testing.assert_array_equal(eligible(buffer, span), allowed)
+    draws = 200_000
+    rows, _ = jax.jit(priority_sample, static_argnums=(3, 5))(
+        priorities, buffer, jax.random.PRNGKey(0), draws, 0.5, span)
+    counts = np.bincount(np.asarray(rows), minlength=CAPACITY)
+    p = np.where(allowed, np.asarray(priorities), 0.0)
+    p = p / p.sum()
+    assert counts[~allowed].sum() == 0
+    sd = np.sqrt(draws * p * (1 - p))
+    assert np.all(np.abs(counts - draws * p) <= 5 * sd + 1), (counts, draws * p)
+
+
+def test_importance_weights_scale_down_by_the_priorities():
+    buffer = _buffer(CAPACITY)
+    priorities = jnp.asarray(np.arange(1, CAPACITY + 1), jnp.float32)
+    for beta in (0.0, 0.4, 1.0):
+        rows, weight = priority_sample(priorities, buffer, jax.random.PRNGKey(1), 64, beta)
+        drawn = np.asarray(priorities)[np.asarray(rows)]
+        np.testing.assert_allclose(weight, (drawn.min() / drawn) ** beta, rtol=1e-6)
+        assert float(jnp.max(weight)) == 1.0
+
+
+def test_inserts_take_the_largest_priority_and_updates_the_error():
+    priorities = priority_init(6)
+    priorities = priority_insert(priorities, jnp.int32(4), 3)  # an empty buffer: 1, wrapping
+    np.testing.assert_array_equal(priorities, [1, 0, 0, 0, 1, 1])
+    priorities = priority_update(priorities, jnp.array([0, 4]), jnp.array([2.0, 0.0]), 0.5)
+    np.testing.assert_allclose(priorities, [np.sqrt(2 + EPSILON), 0, 0, 0, np.sqrt(EPSILON), 1],
+                               rtol=1e-6)
+    priorities = priority_insert(priorities, jnp.int32(1), 2)
+    np.testing.assert_allclose(priorities[1:3], [np.sqrt(2 + EPSILON)] * 2, rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def schedule():
+    """A trainer on the n-step probe (4 envs, 3-step windows) and its state after the prefill."""
+    config = make_config(hidden=(8,), num_envs=4, batch_size=8, buffer_size=128,
+                         learning_starts=30 * 4, chunk_iterations=1, total_steps=32 * 4, n_step=3,
+                         gamma=G, priority_alpha=0.6)
+    trainer = make_trainer(config, Schedule())
+    hyper = config.hyper()
+    return trainer, hyper, jax.jit(trainer.init)(jax.random.PRNGKey(0), hyper), jax.jit(trainer.chunk)
+
+
+@pytest.mark.parametrize("position", [0, 2, 4, 5, 6])
+def test_the_trainer_replays_only_what_its_priorities_allow(schedule, position):
+    """With every priority 0 but one complete window's, the chunk's update replays that window
+    alone: afterwards its priority is ``(|delta| + eps)^alpha`` of its error, the
+    rows just written hold the largest priority (1: nothing was above it), and no other row moved.
+    Where the window's target has no bootstrap (it ends at the goal or the IBRM stop) the error is
+    against the hand-computed return of ``test_nstep``; a timeout's own window is dropped from the
+    loss: no error."""
+    trainer, hyper, state, chunk = schedule
+    written = int(state.buffer.size)
+    np.testing.assert_array_equal(state.priorities, np.arange(128) < written)  # all at 1
+    obs = np.asarray(state.buffer.data["obs"][:, 0]).astype(int)
+    row = int(np.flatnonzero(obs[:written - 8] == position)[0])  # two newer iterations after it
+    after, metrics = chunk(state._replace(priorities=jnp.zeros(128).at[row].set(1.0)), hyper)
+    td = float(metrics["priority_td"])
+    expected = np.zeros(128)
+    expected[(int(state.buffer.index) + np.arange(4)) % 128] = 1.0
+    ret, _, terminated, truncated, _ = EXPECTED[position]
+    q = np.asarray(critic_apply(state.params.critic, state.buffer.data["obs"][row:row + 1],
+                                state.buffer.data["action"][row:row + 1]))[:, 0]
+    if truncated:
+        assert td == 0.0
+    elif terminated:
+        assert td == pytest.approx(np.mean(np.abs(q - ret)), rel=1e-4)
+    else:  # each of the batch's copies bootstraps with its own a' ~ pi(.|s'): one of them is kept
+        assert td > 0.0 and float(after.priorities[row]) > EPSILON ** 0.6
+        expected[row] = float(after.priorities[row])
+    if terminated or truncated:  # every copy of the window has the same error
+        expected[row] = (td + EPSILON) ** 0.6
+    np.testing.assert_allclose(after.priorities, expected, rtol=1e-5)
+
+
+def test_a_short_run_with_priorities_learns_the_bandit():
+    bandit = Bandit()
+    config = make_config(hidden=(32, 32), num_envs=4, batch_size=64, buffer_size=4096,
+                         learning_starts=256, chunk_iterations=500, total_steps=256 + 4 * 2000,
+                         priority_alpha=0.6)
+    state, metrics = jax.jit(make_train(config, bandit))(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(deterministic_action(state.params.actor, jnp.ones(1)),
+                               bandit.target, atol=0.05)
+    td = np.asarray(metrics["priority_td"])
+    assert td[-1] < 0.5 * td[0]
+    written = int(state.buffer.size)
+    assert np.all(np.asarray(state.priorities)[:written] > 0)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("priority_alpha", -0.1, "priority_alpha = -0.1 must be a number >= 0"),
+    ("priority_beta", 1.5, "priority_beta = 1.5 must be in [0, 1]")])
+def test_bad_priority_options_are_refused(field, value, message):
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        make_config(**{field: value})
