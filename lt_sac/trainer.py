@@ -61,8 +61,7 @@ from lt_sac.fusion import TRANSFER_ALGOS, Pretrained, check_compatible, transfer
 from lt_sac.nn import with_input_norm
 from lt_sac.normalize import RunningStats, init_stats, update_stats
 from lt_sac.nstep import nstep_batch, nstep_sample, windows
-from lt_sac.priority import (PriorityTree, priority_init, priority_insert, priority_sample,
-                             priority_update)
+from lt_sac.priority import priority_init, priority_insert, priority_sample, priority_update
 from lt_sac.runfolder import load_pretrained, with_source
 from lt_sac.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
 from lt_sac.sac import (ACTOR_DIAGNOSTICS, DISTILL_KEYS, Agent, Hyper, SACOptState, SACParams,
@@ -90,7 +89,8 @@ class TrainState(NamedTuple):
     # networks hold copies as their first layer's ``input_norm`` (``sac.with_obs_stats``)
     scene_counts: Optional[SceneCounts] = None  # per-layout counts of the curriculum
     actor_average: Optional[Any] = None  # running average of params.actor (policy_average)
-    priorities: Optional[PriorityTree] = None  # a prioritised replay's (priority_alpha > 0)
+    priorities: Optional[jnp.ndarray] = None  # (buffer_size,) of a prioritised replay
+    # (priority_alpha > 0; lt_sac.priority), already raised to alpha
 
 
 def policy_params(state: TrainState) -> Any:
@@ -274,7 +274,7 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         stats = update_stats(state.obs_stats, state.env_state.obs)
         return state._replace(obs_stats=stats, params=with_obs_stats(state.params, stats))
 
-    def sample_batch(state: TrainState, priorities: Optional[PriorityTree], key: jax.Array,
+    def sample_batch(state: TrainState, priorities: Optional[jnp.ndarray], key: jax.Array,
                      hyper: Hyper) -> tuple[dict, Optional[jnp.ndarray]]:
         """A batch and, from a prioritised replay, the rows (B,) it starts at (its ``weight``
         the rows' importance weights)."""
@@ -283,7 +283,8 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
             if config.n_step == 1:
                 return replay_sample(buffer, key, size), None
             return nstep_sample(buffer, key, size, config.n_step, n, hyper.gamma), None
-        rows, weight = priority_sample(priorities, key, size, config.priority_beta)
+        rows, weight = priority_sample(priorities, buffer, key, size, config.priority_beta,
+                                       (config.n_step - 1) * n)
         if config.n_step == 1:
             batch = jax.tree_util.tree_map(lambda d: d[rows], buffer.data)
         else:
@@ -296,12 +297,9 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         returns = state.episode_return + next_env.reward
         stats = _episode_stats(next_env, returns)
         transition = _transition(state.env_state, action, next_env, teach_batch)
-        buffer = replay_insert(state.buffer, transition)
-        priorities = state.priorities
-        if priorities is not None:
-            priorities = priority_insert(priorities, state.buffer.index, n, buffer.capacity,
-                                         (config.n_step - 1) * n, buffer.size)
-        state = state._replace(env_state=next_env, buffer=buffer, priorities=priorities,
+        if state.priorities is not None:
+            state = state._replace(priorities=priority_insert(state.priorities, state.buffer.index, n))
+        state = state._replace(env_state=next_env, buffer=replay_insert(state.buffer, transition),
                                episode_return=jnp.where(next_env.done > 0, 0.0, returns))
         return with_curriculum(state), transition, stats
 
