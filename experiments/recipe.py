@@ -31,7 +31,8 @@ after every chunk:
   temperature's target entropy at -2 and -0.5 per action dimension instead of SAC's -1
   (``target_entropy_per_dim``: a narrower and a wider policy while training), beside collision
   -30 measured again in their session; and gamma 0.98 (a horizon of about 50 steps instead of
-  100), beside collision -30 measured again.
+  100), beside collision -30 measured again; and prioritised replay (``priority_alpha``,
+  ``lt_sac.priority``), alone and with gamma 0.98.
 
 Per cell: final success (100 trials per seed, ``lt_sac.evaluation``), the success pooled over the
 evaluations of the last ``HOLD_S`` seconds of training per seed (mean over seeds, and the lowest
@@ -44,7 +45,7 @@ cell: other work on the CPUs slows every wall-clock figure, so compare cells of 
 ratios. Intervals are 95% Student-t over seeds. Each cell trains in a fresh process, so nothing
 one cell compiled or allocated outlives it.
 
-    python -m experiments.recipe [--quick]   # full: 67 cells, ~3 h on 2 cores, one at a time
+    python -m experiments.recipe [--quick]   # full: 69 cells, ~3 h on 2 cores, one at a time
     python -m experiments.recipe --only proximity-400k-collision-50   # one variant's cells
 """
 from __future__ import annotations
@@ -172,6 +173,13 @@ VARIANTS = {
     "proximity-400k-collision-30-gamma-0.98": ("the proximity preset, 400 k steps, collision -30, "
                                                "gamma 0.98",
                                                LONG + (("gamma", 0.98),), CAUTIOUS_ENV),
+    # prioritised replay (Schaul et al.'s alpha 0.6, beta 0.4), alone and with gamma 0.98
+    "proximity-400k-collision-30-priority": ("the proximity preset, 400 k steps, collision -30, "
+                                             "prioritised replay",
+                                             LONG + (("priority_alpha", 0.6),), CAUTIOUS_ENV),
+    "proximity-400k-collision-30-priority-gamma-0.98": (
+        "the proximity preset, 400 k steps, collision -30, prioritised replay, gamma 0.98",
+        LONG + (("priority_alpha", 0.6), ("gamma", 0.98)), CAUTIOUS_ENV),
     # and what collision -30, which lifted (f), does on (c) and (a)
     "proximity-collision-30": ("the proximity preset, collision -30", RECIPE, CAUTIOUS_ENV),
 }
