@@ -140,6 +140,10 @@ class TrainConfig:
     priority_beta: float = 0.4
     """[O] The importance weights' exponent in the critics' loss with ``priority_alpha`` > 0 (0: no
     correction, 1: the full one; Schaul et al. anneal it from 0.4 to 1, here it is constant)."""
+    priority_every: int = 1
+    """[O] Updates between the prioritised draws' snapshots of the priorities (``lt_sac.priority``:
+    1, the method as written, one pass over the buffer per update; k, one per k updates, the
+    draws between reading priorities up to k - 1 updates old)."""
     actor_every: int = 1
     """[O] Critic updates per actor and temperature update (TD3 delays the policy by 2); must
     divide ``chunk_iterations * updates_per_iteration``."""
@@ -259,11 +263,11 @@ class TrainConfig:
 
     def _check_recipe(self) -> None:
         """Validate the learner options (layer_norm, obs_norm, n_step, priority_alpha,
-        priority_beta, actor_every, crossq, policy_average, curriculum)."""
+        priority_beta, priority_every, actor_every, crossq, policy_average, curriculum)."""
         if self.layer_norm not in LAYER_NORMS:
             raise ValueError(f"layer_norm = {self.layer_norm!r} is unknown; allowed: "
                              f"{', '.join(LAYER_NORMS)}")
-        for name in ("n_step", "actor_every"):
+        for name in ("n_step", "actor_every", "priority_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} = {value!r} must be an integer >= 1")

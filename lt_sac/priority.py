@@ -12,15 +12,21 @@ uniformly), by the inverse of the cumulative sum. Each row's importance weight c
 so that weights only scale the loss down: ``w_r = (min_batch p / p_r)^beta`` (beta = 0: no
 correction, 1: the full one). ``alpha = 0`` is uniform replay (every stored priority is 1).
 
-One vectorised ``O(C)`` prefix sum per batch, no sum tree: in XLA's CPU runtime a sum tree's
-``log2 C`` dependent gathers and scatters per draw and per update cost more than the one pass
-(on (f), one seed per process: 470-530 updates/s with a binary sum tree against 615-648 with the
-prefix sum and 739-831 with uniform replay; ``benchmarks/results/learning_cautious_*.json``).
+One vectorised ``O(C)`` prefix sum per batch, no sum tree: a binary sum tree's ``log2 C``
+dependent gathers and scatters per draw and per update, tried on (f) with 100,000 rows, cost as
+much per training chunk in XLA's CPU runtime (both about 1.5x the chunk of uniform replay).
 XLA's parallel prefix sum rounds each entry along its own path, so a zero row's sum can sit a
 rounding step above its predecessor's, a gap that a draw can land in (about once in 10^7 draws,
 on (f)): its weight would be 0 / 0. Such a draw is drawn again (``inverse_cdf``).
+
+A ``Snapshot`` of the drawable rows' priorities and their sum serves the draws; made before every
+update it is the method as written, made every k-th update (``TrainConfig.priority_every``) it
+spreads the one pass over k updates, and the draws between read priorities up to k - 1 updates
+old (the rows the next inserts will overwrite left out of it).
 """
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -43,19 +49,35 @@ def priority_insert(priorities: jnp.ndarray, index: jnp.ndarray, n: int) -> jnp.
     return priorities.at[rows].set(jnp.maximum(jnp.max(priorities), 1.0))
 
 
-def eligible(buffer: ReplayBuffer, span: int) -> jnp.ndarray:
-    """(capacity,) bool: rows written with at least ``span`` newer rows after them."""
+class Snapshot(NamedTuple):
+    """What draws read: the drawable rows' priorities (others 0) and their cumulative sum."""
+
+    p: jnp.ndarray  # (capacity,)
+    cdf: jnp.ndarray  # (capacity,)
+
+
+def eligible(buffer: ReplayBuffer, span: int, reserve: int = 0) -> jnp.ndarray:
+    """(capacity,) bool: rows written with at least ``span`` newer rows after them, and not among
+    the ``reserve`` oldest rows of a full buffer (the next inserts overwrite those)."""
     age = jnp.mod(buffer.index - 1 - jnp.arange(buffer.capacity), buffer.capacity)
-    return (age >= span) & (age < buffer.size)
+    return (age >= span) & (age < buffer.size) & (age < buffer.capacity - reserve)
 
 
-def inverse_cdf(p: jnp.ndarray, u: jnp.ndarray, again: jnp.ndarray) -> jnp.ndarray:
+def snapshot(priorities: jnp.ndarray, buffer: ReplayBuffer, span: int,
+             reserve: int = 0) -> Snapshot:
+    """The ``Snapshot`` of ``priorities`` over the rows ``eligible(buffer, span, reserve)``: draws
+    from it stay valid while fewer than ``reserve`` rows are inserted after it."""
+    p = jnp.where(eligible(buffer, span, reserve), priorities, 0.0)
+    return Snapshot(p, jnp.cumsum(p))
+
+
+def inverse_cdf(p: jnp.ndarray, cdf: jnp.ndarray, u: jnp.ndarray,
+                again: jnp.ndarray) -> jnp.ndarray:
     """Rows (B,) of ``p`` (C,) >= 0 at the fractions ``u`` (B,) in [0, 1) of its cumulative sum
-    (row r for ``u`` in [cdf_{r-1}, cdf_r) / total), always rows with ``p_r > 0``: a draw that
-    lands on a zero row (a rounding gap, or ``u * total`` rounded up to the total) is drawn again
-    at ``again`` (B,), and the rare one that lands on a zero row twice takes the row of the
+    ``cdf`` (row r for ``u`` in [cdf_{r-1}, cdf_r) / total), always rows with ``p_r > 0``: a draw
+    that lands on a zero row (a rounding gap, or ``u * total`` rounded up to the total) is drawn
+    again at ``again`` (B,), and the rare one that lands on a zero row twice takes the row of the
     largest priority."""
-    cdf = jnp.cumsum(p)
     total = cdf[-1]
 
     def at(fraction):
@@ -66,15 +88,13 @@ def inverse_cdf(p: jnp.ndarray, u: jnp.ndarray, again: jnp.ndarray) -> jnp.ndarr
     return jnp.where(p[rows] > 0, rows, jnp.argmax(p))
 
 
-def priority_sample(priorities: jnp.ndarray, buffer: ReplayBuffer, key: jax.Array,
-                    batch_size: int, beta: float, span: int = 0) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Rows (batch_size,) drawn with ``P(r)`` proportional to ``priorities`` among the rows with
-    ``span`` newer ones after them (``(n - 1) * num_envs`` for n-step windows, 0 otherwise), and
-    their importance weights (batch_size,) in (0, 1]."""
-    p = jnp.where(eligible(buffer, span), priorities, 0.0)
+def priority_sample(drawable: Snapshot, key: jax.Array, batch_size: int,
+                    beta: float) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Rows (batch_size,) drawn with ``P(r)`` proportional to the snapshot's priorities, and their
+    importance weights (batch_size,) in (0, 1]."""
     again = jax.random.uniform(jax.random.fold_in(key, 1), (batch_size,))
-    rows = inverse_cdf(p, jax.random.uniform(key, (batch_size,)), again)
-    drawn = p[rows]
+    rows = inverse_cdf(drawable.p, drawable.cdf, jax.random.uniform(key, (batch_size,)), again)
+    drawn = drawable.p[rows]
     return rows, (jnp.min(drawn) / drawn) ** beta
 
 

@@ -19,7 +19,8 @@ written, never updating them; ``n_step`` returns sampled by ``lt_sac.nstep``;
 ``crossq``: CrossQ's critics and targets (``lt_sac.sac``); ``priority_alpha``: a prioritised
 replay (``lt_sac.priority``) whose priorities ``TrainState.priorities`` are written with every
 insert and set from every batch's errors after its update (chunk metric ``priority_td``, their
-mean); ``actor_every``: the actor and
+mean), drawn from a snapshot made before every update or, with ``priority_every`` k, every k-th
+(``TrainState.drawable``); ``actor_every``: the actor and
 temperature step on every k-th update of a chunk (its position in
 the chunk is not batched under ``vmap``, so ``lax.cond`` stays a branch and the skipped steps cost
 nothing); ``curriculum``: per-layout counts in ``TrainState.scene_counts``, credited after every
@@ -61,7 +62,8 @@ from lt_sac.fusion import TRANSFER_ALGOS, Pretrained, check_compatible, transfer
 from lt_sac.nn import with_input_norm
 from lt_sac.normalize import RunningStats, init_stats, update_stats
 from lt_sac.nstep import nstep_batch, nstep_sample, windows
-from lt_sac.priority import priority_init, priority_insert, priority_sample, priority_update
+from lt_sac.priority import (Snapshot, priority_init, priority_insert, priority_sample,
+                             priority_update, snapshot)
 from lt_sac.runfolder import load_pretrained, with_source
 from lt_sac.replay import ReplayBuffer, replay_init, replay_insert, replay_sample
 from lt_sac.sac import (ACTOR_DIAGNOSTICS, DISTILL_KEYS, Agent, Hyper, SACOptState, SACParams,
@@ -91,6 +93,7 @@ class TrainState(NamedTuple):
     actor_average: Optional[Any] = None  # running average of params.actor (policy_average)
     priorities: Optional[jnp.ndarray] = None  # (buffer_size,) of a prioritised replay
     # (priority_alpha > 0; lt_sac.priority), already raised to alpha
+    drawable: Optional[Snapshot] = None  # what its draws read, with priority_every > 1
 
 
 def policy_params(state: TrainState) -> Any:
@@ -274,17 +277,29 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         stats = update_stats(state.obs_stats, state.env_state.obs)
         return state._replace(obs_stats=stats, params=with_obs_stats(state.params, stats))
 
-    def sample_batch(state: TrainState, priorities: Optional[jnp.ndarray], key: jax.Array,
+    span, every = (config.n_step - 1) * n, config.priority_every
+    reserve = 0 if every == 1 else -(-every // config.updates_per_iteration) * n
+
+    def drawable_at(state: TrainState, priorities: jnp.ndarray, drawable: Optional[Snapshot],
+                    step: jnp.ndarray) -> Snapshot:
+        """What update ``step`` of a chunk draws from: a new snapshot on every ``priority_every``-th
+        update (the step is not batched under ``vmap``: the cond stays a branch)."""
+        if every == 1:
+            return snapshot(priorities, state.buffer, span)
+        return jax.lax.cond(step % every == 0,
+                            lambda: snapshot(priorities, state.buffer, span, reserve),
+                            lambda: drawable)
+
+    def sample_batch(state: TrainState, drawable: Optional[Snapshot], key: jax.Array,
                      hyper: Hyper) -> tuple[dict, Optional[jnp.ndarray]]:
-        """A batch and, from a prioritised replay, the rows (B,) it starts at (its ``weight``
-        the rows' importance weights)."""
+        """A batch and, from a prioritised replay's ``drawable`` rows, the rows (B,) it starts at
+        (its ``weight`` the rows' importance weights)."""
         buffer, size = state.buffer, config.batch_size
-        if priorities is None:
+        if drawable is None:
             if config.n_step == 1:
                 return replay_sample(buffer, key, size), None
             return nstep_sample(buffer, key, size, config.n_step, n, hyper.gamma), None
-        rows, weight = priority_sample(priorities, buffer, key, size, config.priority_beta,
-                                       (config.n_step - 1) * n)
+        rows, weight = priority_sample(drawable, key, size, config.priority_beta)
         if config.n_step == 1:
             batch = jax.tree_util.tree_map(lambda d: d[rows], buffer.data)
         else:
@@ -330,9 +345,14 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
         first = jax.tree_util.tree_map(lambda x: x[0], env_state)
         example = _transition(first, jnp.zeros(action_size), first, teach)
         counts = init_counts(n_scenes) if config.curriculum != "uniform" else None
-        priorities = priority_init(config.buffer_size) if config.priority_alpha > 0 else None
+        priorities = drawable = None
+        if config.priority_alpha > 0:
+            priorities = priority_init(config.buffer_size)
+            if every > 1:
+                drawable = Snapshot(priorities, priorities)
         state = TrainState(params, opt, env_state, jnp.zeros(n), replay_init(example, config.buffer_size),
-                           key, jnp.zeros((), jnp.int32), stats, counts, priorities=priorities)
+                           key, jnp.zeros((), jnp.int32), stats, counts, priorities=priorities,
+                           drawable=drawable)
 
         def prefill(state, k):
             action = jax.random.uniform(k, (n, action_size), minval=-1.0, maxval=1.0)
@@ -363,10 +383,12 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
             stats.update(fusion_w_mean=jnp.mean(w), fusion_w_std=jnp.std(w))
 
         def update(carry, xs):
-            params, opt, priorities = carry
+            params, opt, priorities, drawable = carry
             k, u = xs
             k_batch, k_loss = jax.random.split(k)
-            batch, rows = sample_batch(state, priorities, k_batch, update_hyper)
+            if priorities is not None:
+                drawable = drawable_at(state, priorities, drawable, i * u_per_it + u)
+            batch, rows = sample_batch(state, drawable, k_batch, update_hyper)
             update_actor = True if delay == 1 else (i * u_per_it + u) % delay == 0
             params, opt, diag = sac_update(params, opt, batch, k_loss, update_hyper, agent,
                                            config.max_grad_norm, update_actor, config.crossq,
@@ -375,17 +397,18 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
                 abs_td = diag.pop("abs_td")
                 priorities = priority_update(priorities, rows, abs_td, config.priority_alpha)
                 diag["priority_td"] = jnp.mean(abs_td)
-            return (params, opt, priorities), diag
+            return (params, opt, priorities, drawable if every > 1 else None), diag
 
-        (params, opt, priorities), diag = jax.lax.scan(
-            update, (state.params, state.opt, state.priorities),
+        (params, opt, priorities, drawable), diag = jax.lax.scan(
+            update, (state.params, state.opt, state.priorities, state.drawable),
             (jax.random.split(k_upd, u_per_it), jnp.arange(u_per_it)))
         stats.update({k: mean(k, v) for k, v in diag.items()})
         average = state.actor_average
         if average is not None:
             average = moving_average(average, params.actor, config.policy_average)
         return state._replace(params=params, opt=opt, iteration=state.iteration + 1,
-                              actor_average=average, priorities=priorities), stats
+                              actor_average=average, priorities=priorities,
+                              drawable=drawable), stats
 
     def chunk(state: TrainState, hyper: Hyper) -> tuple[TrainState, dict]:
         state, stats = jax.lax.scan(lambda s, i: iteration(s, i, hyper), state,

@@ -24,6 +24,7 @@ import cpu_devices  # noqa: E402
 import env_throughput  # noqa: E402
 import harness  # noqa: E402
 import learning  # noqa: E402
+import replay_cost  # noqa: E402
 
 
 def row(rate, loadavg=(1.0, 1.0), other=0.0):
@@ -345,3 +346,12 @@ def test_checkpoint_overlap_runs_the_chunks_and_writes_each_state_in_its_mode(tm
         loaded, meta = load_checkpoint(path, {"x": np.zeros(3)})
         assert meta == {"chunk": 3}
         np.testing.assert_array_equal(loaded["x"], np.full(3, 4.0))
+
+
+@pytest.mark.parametrize("alphas, needle", [("0,-1", "priority_alpha = -1.0 must be a number >= 0"),
+                                            ("0,x", "could not convert string to float: 'x'")])
+def test_replay_cost_refuses_a_bad_alpha_before_any_compile(alphas, needle, capsys, monkeypatch):
+    monkeypatch.setattr(replay_cost, "chunk_cell", lambda *a: pytest.fail("compiled"))
+    with pytest.raises(SystemExit) as exit_:
+        replay_cost.main(["--alphas", alphas])
+    assert exit_.value.code == 2 and needle in capsys.readouterr().err

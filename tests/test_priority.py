@@ -9,7 +9,7 @@ import pytest
 
 from lt_sac.config import make_config
 from lt_sac.priority import (EPSILON, eligible, inverse_cdf, priority_init, priority_insert,
-                             priority_sample, priority_update)
+                             priority_sample, priority_update, snapshot)
 from lt_sac.replay import replay_init, replay_insert
 from lt_sac.policy import deterministic_action
 from lt_sac.sac import critic_apply
@@ -29,18 +29,20 @@ def _buffer(written: int):
     return buffer
 
 
-@pytest.mark.parametrize("written, span", [(7, 0), (7, 3), (20, 0), (20, 4)])
-def test_draws_follow_the_priorities_over_the_eligible_rows(written, span):
+@pytest.mark.parametrize("written, span, reserve", [(7, 0, 0), (7, 3, 0), (20, 0, 0), (20, 4, 0),
+                                                    (7, 3, 4), (20, 4, 3)])
+def test_draws_follow_the_priorities_over_the_eligible_rows(written, span, reserve):
     """Frequencies of 200,000 draws against ``p_r / sum p`` over the written rows with ``span``
-    newer ones after them (a binomial's 5 standard deviations); no other row is ever drawn."""
+    newer ones after them, the ``reserve`` oldest of a full buffer left out (a binomial's 5
+    standard deviations); no other row is ever drawn."""
     buffer = _buffer(written)
     priorities = jnp.asarray(np.linspace(0.2, 3.0, CAPACITY), jnp.float32)
     age = (int(buffer.index) - 1 - np.arange(CAPACITY)) % CAPACITY
-    allowed = (age >= span) & (age < min(written, CAPACITY))
-    np.testing.assert_array_equal(eligible(buffer, span), allowed)
+    allowed = (age >= span) & (age < min(written, CAPACITY)) & (age < CAPACITY - reserve)
+    np.testing.assert_array_equal(eligible(buffer, span, reserve), allowed)
     draws = 200_000
-    rows, _ = jax.jit(priority_sample, static_argnums=(3, 5))(
-        priorities, buffer, jax.random.PRNGKey(0), draws, 0.5, span)
+    rows, _ = jax.jit(priority_sample, static_argnums=2)(
+        snapshot(priorities, buffer, span, reserve), jax.random.PRNGKey(0), draws, 0.5)
     counts = np.bincount(np.asarray(rows), minlength=CAPACITY)
     p = np.where(allowed, np.asarray(priorities), 0.0)
     p = p / p.sum()
@@ -55,7 +57,7 @@ def test_a_draw_on_a_zero_row_is_drawn_again():
     p = jnp.array([0.0, 2.0, 0.0, 1.0, 0.0, 0.0])
     u = jnp.array([0.0, 0.5, 0.66, 0.67, 1.0, 1.0])
     again = jnp.array([0.9, 0.9, 0.9, 0.9, 0.1, 1.0])
-    np.testing.assert_array_equal(inverse_cdf(p, u, again), [1, 1, 1, 3, 1, 1])
+    np.testing.assert_array_equal(inverse_cdf(p, jnp.cumsum(p), u, again), [1, 1, 1, 3, 1, 1])
 
 
 def test_no_zero_row_is_ever_drawn_at_the_sums_boundaries():
@@ -73,7 +75,7 @@ def test_no_zero_row_is_ever_drawn_at_the_sums_boundaries():
     cdf = jnp.cumsum(jnp.asarray(p))
     once = jax.jit(lambda u: jnp.searchsorted(cdf, u * cdf[-1], side="right"))(jnp.asarray(u))
     assert int(np.sum(p[np.minimum(np.asarray(once), p.size - 1)] == 0)) > 0  # the gaps are there
-    rows = np.asarray(jax.jit(inverse_cdf)(jnp.asarray(p), jnp.asarray(u),
+    rows = np.asarray(jax.jit(inverse_cdf)(jnp.asarray(p), cdf, jnp.asarray(u),
                                            jnp.asarray(rng.uniform(size=u.size), jnp.float32)))
     assert np.all(p[rows] > 0)
     counts = np.bincount(rows[-1_000_000:], minlength=p.size)
@@ -84,7 +86,8 @@ def test_importance_weights_scale_down_by_the_priorities():
     buffer = _buffer(CAPACITY)
     priorities = jnp.asarray(np.arange(1, CAPACITY + 1), jnp.float32)
     for beta in (0.0, 0.4, 1.0):
-        rows, weight = priority_sample(priorities, buffer, jax.random.PRNGKey(1), 64, beta)
+        rows, weight = priority_sample(snapshot(priorities, buffer, 0), jax.random.PRNGKey(1), 64,
+                                       beta)
         drawn = np.asarray(priorities)[np.asarray(rows)]
         np.testing.assert_allclose(weight, (drawn.min() / drawn) ** beta, rtol=1e-6)
         assert float(jnp.max(weight)) == 1.0
@@ -142,6 +145,35 @@ def test_the_trainer_replays_only_what_its_priorities_allow(schedule, position):
     if terminated or truncated:  # every copy of the window has the same error
         expected[row] = (td + EPSILON) ** 0.6
     np.testing.assert_allclose(after.priorities, expected, rtol=1e-5)
+
+
+@pytest.mark.parametrize("every", [1, 3])
+def test_draws_read_a_snapshot_made_every_kth_update(every):
+    """Three iterations from priorities that are 0 but one window's: the rows the first inserts
+    (at the top, 1) become drawable after the third. With a snapshot per update the third update
+    draws them too; with one per 3 updates every update draws from the first snapshot, that window
+    alone, so they keep 1; the state carries that snapshot, which left out the 12 oldest rows (the
+    next 3 inserts overwrite them)."""
+    config = make_config(hidden=(8,), num_envs=4, batch_size=64, buffer_size=128,
+                         learning_starts=32 * 4, chunk_iterations=3, total_steps=35 * 4,
+                         n_step=3, gamma=G, priority_alpha=0.6, priority_every=every)
+    trainer = make_trainer(config, Schedule())
+    hyper = config.hyper()
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), hyper)
+    assert (state.drawable is None) == (every == 1)
+    index, row = int(state.buffer.index), 40
+    after, _ = jax.jit(trainer.chunk)(state._replace(priorities=jnp.zeros(128).at[row].set(1.0)),
+                                      hyper)
+    first = (index + np.arange(4)) % 128  # the first iteration's rows
+    got = np.asarray(after.priorities)
+    if every == 1:
+        assert np.all(got[first] != 1.0)  # 64 draws from 5 rows: each of the 4 replayed
+    else:
+        np.testing.assert_array_equal(got[first], 1.0)
+        np.testing.assert_array_equal(after.drawable.p, np.arange(128) == row)
+        after_first = replay_insert(state.buffer, jax.tree_util.tree_map(lambda d: d[:4],
+                                                                         state.buffer.data))
+        assert not np.asarray(eligible(after_first, 8, 12))[(index + 4 + np.arange(12)) % 128].any()
 
 
 def test_a_short_run_with_priorities_learns_the_bandit():
