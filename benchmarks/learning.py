@@ -21,7 +21,7 @@ updates_per_iteration`` per chunk.
 
 Runs (budgets are flags; ``--preset``, default ``recipe``, the learner of the committed
 ``learning_recipe.json`` and ``learning_hold_transfer.json``, picks the learner of the (a), (c) and
-(f) runs; ``--preset cautious`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
+(f) runs; ``--preset prioritised`` measures the CLI's default, ``--preset fast`` the ``fast`` preset;
 the transfer runs' FT-SAC needs ``recipe``: its critics are its source's; ``--set FIELD=VALUE``
 and ``--env OPTION=VALUE`` change every run's learner as in ``python -m lt_sac.train``, checked
 before the first run (``total_steps`` is 10^9 unless set: ``run_config``); ``--arenas f`` keeps
@@ -429,7 +429,7 @@ def parse_args(argv=None):
     p.add_argument("--first-seed", type=int, default=0,
                    help="the first seed of every group but paper and transfer (default 0)")
     p.add_argument("--preset", default="recipe", help="learner of the (a), (c), (f) runs (default "
-                                                      "recipe; cautious: the CLI's default)")
+                                                      "recipe; prioritised: the CLI's default)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="TrainConfig field over the preset's in every run (JSON values), as in "
                         "python -m lt_sac.train")

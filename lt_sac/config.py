@@ -51,8 +51,8 @@ class TrainConfig:
     every committed experiment records; the field defaults are its values), 'recipe' (``fast``
     with the reward and the learner options that won in experiments/recipe.py), 'geodesic' (the
     recipe on the geodesic potential, whose path the critics see), 'proximity' (geodesic
-    with a penalty near obstacles), 'cautious' (the CLI's default: proximity with collision -30)
-    or 'paper' (Table 1)."""
+    with a penalty near obstacles), 'cautious' (proximity with collision -30), 'prioritised' (the
+    CLI's default: cautious with prioritised replay and gamma 0.98) or 'paper' (Table 1)."""
     env: tuple = ()
     """Extra env options as ((name, value), ...), applied after the algorithm's and preset's."""
     num_envs: int = 16
@@ -419,6 +419,9 @@ FAST = dict(num_envs=16, hidden=(64, 64), lr=1e-3, batch_size=256, buffer_size=1
 
 RECIPE = dict(FAST, n_step=3)
 """[M] the learner of the ``recipe``, ``geodesic``, ``proximity`` and ``cautious`` presets."""
+PRIORITISED = dict(RECIPE, gamma=0.98, priority_alpha=0.6, priority_every=8)
+"""[M] the learner of the ``prioritised`` preset: the recipe's with prioritised replay (a snapshot
+every 8 updates) and gamma 0.98."""
 RECIPE_ENV = {"heading_offset": math.pi, "reward": "potential", "collision_reward": -10.0}
 GEODESIC_ENV = {**RECIPE_ENV, "reward": "geodesic", "goals_per_scene": 1024,
                 "privileged": ("geodesic",)}
@@ -438,6 +441,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # [M] see README "Presets": proximity with collision -30 (experiments/recipe.py,
     # proximity-400k-collision-30, proximity-collision-30).
     "cautious": RECIPE,
+    # [M] see README "Presets": cautious with prioritised replay and gamma 0.98 (experiments/recipe.py,
+    # proximity-400k-collision-30-priority-gamma-0.98; benchmarks/learning.py on (f), (c), (a)).
+    "prioritised": PRIORITISED,
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,
                   updates_per_iteration=1, learning_starts=2_000, total_steps=600_000,
@@ -461,6 +467,8 @@ PRESET_ENV: dict[str, dict[str, Any]] = {
     # mover's collision, pooled success 0.938 -> 0.962 at 400 k env steps (5 seeds vmapped),
     # 0.938-0.950 -> 0.955-0.977 one seed per process in 120 s.
     "cautious": {**PROXIMITY_ENV, "collision_reward": -30.0},
+    # [M] cautious's.
+    "prioritised": {**PROXIMITY_ENV, "collision_reward": -30.0},
     # [P] the reward exactly as written.
     "paper": {},
 }

@@ -1,6 +1,6 @@
 """``python -m lt_sac.train``: train, evaluate and checkpoint a run (or a vmapped sweep of runs).
 
-With no options it trains scenario (a) with the ``cautious`` preset (README, "Presets"). Every run of
+With no options it trains scenario (a) with the ``prioritised`` preset (README, "Presets"). Every run of
 a sweep (``--seeds`` times every combination of ``--sweep`` values) is one element of a vmapped
 axis, sharded over all JAX devices, compiled once. The run folder holds ``config.json``,
 ``metrics.jsonl`` (a line per chunk, each metric a list over runs), ``checkpoint.npz`` (the whole
@@ -43,8 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m lt_sac.train", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", help="a-f, random, or several joined by ',' (default a)")
     p.add_argument("--algo", choices=ALGOS, help="algorithm (default sac)")
-    p.add_argument("--preset", default="cautious", choices=sorted(PRESETS),
-                   help="default cautious (README, Presets)")
+    p.add_argument("--preset", default="prioritised", choices=sorted(PRESETS),
+                   help="default prioritised (README, Presets)")
     p.add_argument("--pretrained", metavar="RUN_DIR", help="source run of a transfer algorithm")
     p.add_argument("--num-envs", type=int, help="envs stepped together")
     p.add_argument("--steps", type=int, help="total env steps over all envs")

@@ -136,7 +136,7 @@ def test_the_cli_compiles_init_quickly_unless_told_otherwise():
     parse = lambda *argv: cli.config_from_args(cli.build_parser().parse_args(list(argv)))[0]
     assert parse().quick_compile == ("init",)
     assert parse("--set", 'quick_compile=["chunk"]').quick_compile == ("chunk",)
-    assert parse("--set", "quick_compile=[]") == make_config("cautious")
+    assert parse("--set", "quick_compile=[]") == make_config("prioritised")
 
 
 @pytest.mark.slow

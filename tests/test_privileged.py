@@ -212,7 +212,7 @@ def test_privileged_critics_need_critics_of_their_own():
     assert wide.agent.init_params is not None
 
 
-@pytest.mark.parametrize("preset", ["geodesic", "proximity", "cautious"])
+@pytest.mark.parametrize("preset", ["geodesic", "proximity", "cautious", "prioritised"])
 def test_presets_with_privileged_critics_refuse_the_source_critics_of_ft_and_f_sac(preset):
     for algo in ("ft-sac", "f-sac"):
         with pytest.raises(ValueError, match="needs critics of their own.*use preset 'recipe'"):
@@ -231,3 +231,11 @@ def test_a_preset_is_its_base_with_its_change(preset, base, change):
     assert set(under) <= set(made)
     assert make_config(preset).to_dict() | {"preset": base, "env": None} == \
         make_config(base).to_dict() | {"env": None}
+
+
+def test_prioritised_is_cautious_with_its_replay_and_discount():
+    made, under = make_config("prioritised"), make_config("cautious")
+    assert made.env_options() == under.env_options()
+    changed = {k: v for k, v in made.to_dict().items() if under.to_dict()[k] != v}
+    assert changed == {"preset": "prioritised", "gamma": 0.98, "priority_alpha": 0.6,
+                       "priority_every": 8}
