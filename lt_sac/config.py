@@ -52,7 +52,8 @@ class TrainConfig:
     with the reward and the learner options that won in experiments/recipe.py), 'geodesic' (the
     recipe on the geodesic potential, whose path the critics see), 'proximity' (geodesic
     with a penalty near obstacles), 'cautious' (proximity with collision -30), 'prioritised' (the
-    CLI's default: cautious with prioritised replay and gamma 0.98) or 'paper' (Table 1)."""
+    CLI's default: cautious with prioritised replay, its snapshot every 8 updates, and gamma 0.98)
+    or 'paper' (Table 1)."""
     env: tuple = ()
     """Extra env options as ((name, value), ...), applied after the algorithm's and preset's."""
     num_envs: int = 16
@@ -285,6 +286,15 @@ class TrainConfig:
                              f"(0: uniform replay)")
         if not (isinstance(self.priority_beta, (int, float)) and 0 <= self.priority_beta <= 1):
             raise ValueError(f"priority_beta = {self.priority_beta!r} must be in [0, 1]")
+        if self.priority_alpha > 0:
+            kept = self.num_envs * ((self.n_step - 1) + (0 if self.priority_every == 1 else
+                                    -(-self.priority_every // self.updates_per_iteration)))
+            if self.buffer_size <= kept:
+                raise ValueError(f"buffer_size = {self.buffer_size} leaves no row to draw: "
+                                 f"prioritised replay keeps {kept} rows out of its draws (the "
+                                 f"n-step windows' newest and, with priority_every = "
+                                 f"{self.priority_every}, the rows about to be overwritten); it "
+                                 f"must be > {kept}")
         if (self.chunk_iterations * self.updates_per_iteration) % self.actor_every:
             raise ValueError(f"actor_every = {self.actor_every} must divide chunk_iterations * "
                              f"updates_per_iteration = "
@@ -442,7 +452,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # proximity-400k-collision-30, proximity-collision-30).
     "cautious": RECIPE,
     # [M] see README "Presets": cautious with prioritised replay and gamma 0.98 (experiments/recipe.py,
-    # proximity-400k-collision-30-priority-gamma-0.98; benchmarks/learning.py on (f), (c), (a)).
+    # proximity-400k-collision-30-priority-gamma-0.98, with a snapshot per update), its snapshot
+    # every 8 updates (benchmarks/learning.py on (f), (c), (a)).
     "prioritised": PRIORITISED,
     # [P] Table 1: hidden 256 x 2, lr 1e-4, batch 256, gamma 0.99, tau 0.005, alpha 0.2, 50,000.
     "paper": dict(num_envs=1, hidden=(256, 256), lr=1e-4, batch_size=256, buffer_size=50_000,

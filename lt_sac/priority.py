@@ -14,7 +14,9 @@ correction, 1: the full one). ``alpha = 0`` is uniform replay (every stored prio
 
 One vectorised ``O(C)`` prefix sum per batch, no sum tree: a binary sum tree's ``log2 C``
 dependent gathers and scatters per draw and per update, tried on (f) with 100,000 rows, cost as
-much per training chunk in XLA's CPU runtime (both about 1.5x the chunk of uniform replay).
+much per training chunk in XLA's CPU runtime (an ad hoc timing in turns, session 29). Float32
+sums over 10^5 rows round at about 10^-7 of the total: a priority below that share is drawn a
+little more or less often than it should be.
 XLA's parallel prefix sum rounds each entry along its own path, so a zero row's sum can sit a
 rounding step above its predecessor's, a gap that a draw can land in (about once in 10^7 draws,
 on (f)): its weight would be 0 / 0. Such a draw is drawn again (``inverse_cdf``).

@@ -294,12 +294,12 @@ def make_trainer(config: TrainConfig, env: Optional[Env] = None, agent: Optional
                      hyper: Hyper) -> tuple[dict, Optional[jnp.ndarray]]:
         """A batch and, from a prioritised replay's ``drawable`` rows, the rows (B,) it starts at
         (its ``weight`` the rows' importance weights)."""
-        buffer, size = state.buffer, config.batch_size
+        buffer, batch_size = state.buffer, config.batch_size
         if drawable is None:
             if config.n_step == 1:
-                return replay_sample(buffer, key, size), None
-            return nstep_sample(buffer, key, size, config.n_step, n, hyper.gamma), None
-        rows, weight = priority_sample(drawable, key, size, config.priority_beta)
+                return replay_sample(buffer, key, batch_size), None
+            return nstep_sample(buffer, key, batch_size, config.n_step, n, hyper.gamma), None
+        rows, weight = priority_sample(drawable, key, batch_size, config.priority_beta)
         if config.n_step == 1:
             batch = jax.tree_util.tree_map(lambda d: d[rows], buffer.data)
         else:

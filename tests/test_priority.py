@@ -149,11 +149,11 @@ def test_the_trainer_replays_only_what_its_priorities_allow(schedule, position):
 
 @pytest.mark.parametrize("every", [1, 3])
 def test_draws_read_a_snapshot_made_every_kth_update(every):
-    """Three iterations from priorities that are 0 but one window's: the rows the first inserts
-    (at the top, 1) become drawable after the third. With a snapshot per update the third update
-    draws them too; with one per 3 updates every update draws from the first snapshot, that window
-    alone, so they keep 1; the state carries that snapshot, which left out the 12 oldest rows (the
-    next 3 inserts overwrite them)."""
+    """Three iterations from priorities that are 0 but one window's and the 12 rows the chunk's
+    inserts overwrite first: the rows of the first insert (at the top, 1) become drawable after
+    the third. With a snapshot per update the third update draws them too; with one per 3 updates
+    every update draws from the first snapshot, which leaves the rows about to be overwritten out:
+    that window alone, so they keep 1, and the state carries that snapshot."""
     config = make_config(hidden=(8,), num_envs=4, batch_size=64, buffer_size=128,
                          learning_starts=32 * 4, chunk_iterations=3, total_steps=35 * 4,
                          n_step=3, gamma=G, priority_alpha=0.6, priority_every=every)
@@ -162,8 +162,9 @@ def test_draws_read_a_snapshot_made_every_kth_update(every):
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0), hyper)
     assert (state.drawable is None) == (every == 1)
     index, row = int(state.buffer.index), 40
-    after, _ = jax.jit(trainer.chunk)(state._replace(priorities=jnp.zeros(128).at[row].set(1.0)),
-                                      hyper)
+    doomed = (index + 4 + np.arange(12)) % 128  # the oldest after the first insert
+    priorities = jnp.zeros(128).at[row].set(1.0).at[doomed].set(1.0)
+    after, _ = jax.jit(trainer.chunk)(state._replace(priorities=priorities), hyper)
     first = (index + np.arange(4)) % 128  # the first iteration's rows
     got = np.asarray(after.priorities)
     if every == 1:
@@ -171,9 +172,6 @@ def test_draws_read_a_snapshot_made_every_kth_update(every):
     else:
         np.testing.assert_array_equal(got[first], 1.0)
         np.testing.assert_array_equal(after.drawable.p, np.arange(128) == row)
-        after_first = replay_insert(state.buffer, jax.tree_util.tree_map(lambda d: d[:4],
-                                                                         state.buffer.data))
-        assert not np.asarray(eligible(after_first, 8, 12))[(index + 4 + np.arange(12)) % 128].any()
 
 
 def test_a_short_run_with_priorities_learns_the_bandit():
@@ -190,9 +188,12 @@ def test_a_short_run_with_priorities_learns_the_bandit():
     assert np.all(np.asarray(state.priorities)[:written] > 0)
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("priority_alpha", -0.1, "priority_alpha = -0.1 must be a number >= 0"),
-    ("priority_beta", 1.5, "priority_beta = 1.5 must be in [0, 1]")])
-def test_bad_priority_options_are_refused(field, value, message):
+@pytest.mark.parametrize("fields, message", [
+    ({"priority_alpha": -0.1}, "priority_alpha = -0.1 must be a number >= 0"),
+    ({"priority_beta": 1.5}, "priority_beta = 1.5 must be in [0, 1]"),
+    ({"priority_every": 0}, "priority_every = 0 must be an integer >= 1"),
+    ({"priority_alpha": 0.6, "priority_every": 8, "n_step": 3, "num_envs": 16, "buffer_size": 160,
+      "learning_starts": 64}, "buffer_size = 160 leaves no row to draw: prioritised replay keeps 160")])
+def test_bad_priority_options_are_refused(fields, message):
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
-        make_config(**{field: value})
+        make_config(**fields)
